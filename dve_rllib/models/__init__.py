@@ -1,0 +1,15 @@
+"""Encoders, the DVE value head and the actor-critic RLModule."""
+
+from dve_rllib.models.encoders import ImpalaCNN, MLPEncoder
+from dve_rllib.models.value_heads import DVEValueHead
+
+__all__ = ["ImpalaCNN", "MLPEncoder", "DVEValueHead", "ActorCriticRLModule"]
+
+
+def __getattr__(name: str):
+    # The RLModule imports RLlib; the plain-torch parts above do not need it.
+    if name == "ActorCriticRLModule":
+        from dve_rllib.models.rl_module import ActorCriticRLModule
+
+        return ActorCriticRLModule
+    raise AttributeError(name)

@@ -1,0 +1,163 @@
+"""A Ray head on this machine that listens on 127.0.0.1 only.
+
+Ray binds to the machine's network address by default, even for a local
+``ray.init()``. ``ray start --head --node-ip-address=127.0.0.1`` keeps every
+Ray port on loopback, but only with RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 in
+the environment (without it the address flag is ignored). Used by the tests,
+the benchmarks and the ``rllib`` CLI.
+
+Token authentication: a head started by ``ray start`` turns it on by itself
+whenever ~/.ray/auth_token exists (any earlier local ``ray.init()`` writes
+it), while a driver that connects by address with RAY_AUTH_MODE unset does
+not, and the two then cannot talk. The head started here therefore gets an
+explicit RAY_AUTH_MODE: the caller's value if set, else "disabled" (the
+default of a connecting driver); being bound to 127.0.0.1 it is reachable
+from this machine only. For token auth export RAY_AUTH_MODE=token before
+Ray is imported (and ``ray get-auth-token --generate`` once).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+LOOPBACK = "127.0.0.1"
+_HEAD_TAG = "DVE_RLLIB_RAY_HEAD"
+
+
+def loopback_environment() -> None:
+    """Makes this process and the ones it starts keep Ray on 127.0.0.1.
+
+    The variable is inherited by every process started afterwards (``ray
+    start``, workers). Ray reads it into ``ray_constants.ENABLE_RAY_CLUSTER``
+    once, at import; in a process that imported Ray already (importing
+    dve_rllib does) a driver would still turn "127.0.0.1:PORT" into the
+    machine's network address when it connects, so the constant is updated
+    too. Call it only in processes meant for a local loopback cluster: a
+    driver of a multi-node cluster needs its real address.
+    """
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    constants = sys.modules.get("ray._private.ray_constants")
+    if constants is not None:
+        constants.ENABLE_RAY_CLUSTER = False
+
+
+def is_loopback_address(address: str) -> bool:
+    """True for "127.x.y.z:PORT", "localhost:PORT" and "[::1]:PORT"."""
+    host = address.rsplit(":", 1)[0].strip("[]")
+    return host == "localhost" or host == "::1" or host.startswith("127.")
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind((LOOPBACK, 0))
+        return sock.getsockname()[1]
+
+
+def _ray_cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "ray.scripts.scripts", *args]
+
+
+@dataclass
+class LocalHead:
+    """A running head: its address and the temp dir that names its processes."""
+
+    address: str
+    temp_dir: str
+
+    def pids(self) -> list[int]:
+        """The processes of this head: GCS, raylet, agents, workers."""
+        return _pids_of_head(self.temp_dir)
+
+    def stop(self, timeout_s: float = 20.0) -> None:
+        """Stops this head's processes only (``ray stop`` would stop every Ray on the machine)."""
+        pids = self.pids()
+        for pid in pids:
+            _signal(pid, signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and any(_alive(pid) for pid in pids):
+            time.sleep(0.2)
+        for pid in pids:
+            if _alive(pid):
+                _signal(pid, signal.SIGKILL)
+        shutil.rmtree(self.temp_dir, ignore_errors=True)
+
+
+def start_local_head(num_cpus: int = 2, port: int | None = None) -> LocalHead:
+    """Starts a Ray head with ``num_cpus`` CPUs and no GPU, bound to 127.0.0.1."""
+    loopback_environment()
+    port = port or free_port()
+    # A private temp dir (short: unix socket paths under it must stay below
+    # 108 characters). Its name also tags the environment of `ray start`,
+    # which every process of this head inherits (workers and agents rename
+    # themselves, so their command lines do not tell), so stop() finds them.
+    temp_dir = tempfile.mkdtemp(prefix="dve_ray_", dir="/tmp")
+    env = {
+        **os.environ,
+        "RAY_AUTH_MODE": os.environ.get("RAY_AUTH_MODE", "disabled"),
+        _HEAD_TAG: temp_dir,
+    }
+    completed = subprocess.run(
+        _ray_cli(
+            "start",
+            "--head",
+            f"--num-cpus={num_cpus}",
+            "--num-gpus=0",
+            f"--node-ip-address={LOOPBACK}",
+            f"--port={port}",
+            f"--temp-dir={temp_dir}",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+        ),
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    if completed.returncode != 0:
+        shutil.rmtree(temp_dir, ignore_errors=True)
+        raise RuntimeError(f"ray start failed:\n{completed.stdout}\n{completed.stderr}")
+    return LocalHead(address=f"{LOOPBACK}:{port}", temp_dir=temp_dir)
+
+
+def _pids_of_head(temp_dir: str) -> list[int]:
+    tag = f"{_HEAD_TAG}={temp_dir}".encode()
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit() or int(proc.name) == os.getpid():
+            continue
+        try:
+            environ = (proc / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if tag in environ:
+            pids.append(int(proc.name))
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie still answers signal 0; treat it as gone.
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _signal(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass

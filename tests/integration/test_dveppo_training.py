@@ -1,0 +1,113 @@
+"""Real RLlib training on real ProcGen, on the session's local 2-CPU Ray cluster."""
+
+import math
+
+import pytest
+import torch
+
+from dve_rllib import DVEPPOConfig
+
+pytestmark = pytest.mark.slow
+
+TRAIN_LEVELS = {
+    "env_name": "coinrun",
+    "distribution_mode": "easy",
+    "num_levels": 50,
+    "level_split": "train",
+}
+
+
+def tiny_config(**dve) -> DVEPPOConfig:
+    """2 env runners x 2 envs, 128-step batches, the real IMPALA CNN-LSTM module."""
+    return (
+        DVEPPOConfig()
+        .environment("procgen", env_config=TRAIN_LEVELS)
+        .env_runners(
+            num_env_runners=2,
+            num_envs_per_env_runner=2,
+            rollout_fragment_length=32,
+            gym_env_vectorize_mode="vector_entry_point",
+        )
+        .learners(num_learners=0)
+        .training(train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1, lr=5e-4)
+        .rl_module(model_config={"max_seq_len": 16})
+        .debugging(seed=7)
+        .dve(**dve)
+    )
+
+
+def _module_weights(algo):
+    module = algo.get_module()
+    return {name: p.detach().clone() for name, p in module.named_parameters()}
+
+
+def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
+    algo = tiny_config(value_head="scalar", cc_schedule="off").build_algo()
+    try:
+        before = _module_weights(algo)
+        results = [algo.train() for _ in range(2)]
+        after = _module_weights(algo)
+    finally:
+        algo.stop()
+    last = results[-1]
+    assert last["training_iteration"] == 2
+    assert last["env_runners"]["num_env_steps_sampled_lifetime"] >= 256
+    learner = last["learners"]["default_policy"]
+    for key in ("policy_loss", "vf_loss", "entropy"):
+        assert math.isfinite(learner[key]), key
+    # Scalar critic: one head, attention identically 1.
+    assert learner["dve_confusion"] == pytest.approx(1.0)
+    assert any(not torch.equal(before[name], after[name]) for name in before)
+    assert not any(name.startswith("_value_head.alpha") for name in after)
+
+
+def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session, tmp_path):
+    config = tiny_config(value_head="dve", num_heads=3, cc_schedule="after", cc_after_env_steps=200)
+    algo = config.build_algo()
+    try:
+        first = algo.train()
+        second = algo.train()
+        learner = second["learners"]["default_policy"]
+        assert first["dve"]["cc_active"] == 0.0  # 128 < 200 env steps
+        assert second["dve"]["cc_active"] == 1.0  # switched after the 2nd iteration
+        switch_step = second["dve"]["cc_switch_env_step"]
+        assert switch_step >= 200
+        for key in ("dve_confusion", "dve_contribution", "dve_cc_loss", "dve_cc_active"):
+            assert math.isfinite(learner[key]), key
+        assert 1 / 3 - 1e-6 <= learner["dve_confusion"] <= 1 + 1e-6
+        usage = [learner[f"dve_head_usage_{i}"] for i in range(3)]
+        assert sum(usage) == pytest.approx(1.0, abs=1e-5)
+        checkpoint = algo.save_to_path(str(tmp_path / "ckpt"))
+    finally:
+        algo.stop()
+
+    # Restore the way Tune does (Trainable.load_checkpoint) into a fresh algorithm.
+    restored = config.build_algo()
+    try:
+        assert restored.train()["learners"]["default_policy"]["dve_cc_active"] == 0.0
+        restored.load_checkpoint(checkpoint)
+        cc_state = [
+            call.get()
+            for call in restored.learner_group.foreach_learner(lambda lrn: lrn.get_cc_state())
+        ]
+        assert cc_state == [(True, switch_step)]
+        third = restored.train()
+        assert third["learners"]["default_policy"]["dve_cc_active"] == 1.0
+        assert third["dve"]["cc_switch_env_step"] == switch_step
+        # The schedule's own step count continues from the checkpoint.
+        assert third["dve"]["env_steps"] == (
+            second["dve"]["env_steps"] + third["env_runners"]["num_env_steps_sampled"]
+        )
+    finally:
+        restored.stop()
+
+
+def test_always_schedule_trains_with_cc_on_from_the_first_update(ray_session):
+    algo = tiny_config(value_head="dve", num_heads=2, cc_schedule="always").build_algo()
+    try:
+        result = algo.train()
+    finally:
+        algo.stop()
+    learner = result["learners"]["default_policy"]
+    assert learner["dve_cc_active"] == 1.0
+    assert learner["dve_cc_switch_env_step"] == 0

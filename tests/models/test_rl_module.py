@@ -1,0 +1,157 @@
+"""ActorCriticRLModule: shapes, LSTM state across sequence boundaries, masks, no_grad values."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from ray.rllib.core.columns import Columns
+
+from dve_rllib.models.rl_module import DVE_ALPHA, DVE_MU, ActorCriticRLModule
+
+FRAMES = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+VECTORS = gym.spaces.Box(-1.0, 1.0, (5,), np.float32)
+ACTIONS = gym.spaces.Discrete(15)
+SMALL_CNN = {"cnn_channels": (4, 8, 8), "cnn_out_dim": 32, "lstm_cell_size": 16}
+
+
+def make_module(obs_space=FRAMES, inference_only=False, **model_config):
+    torch.manual_seed(0)
+    return ActorCriticRLModule(
+        observation_space=obs_space,
+        action_space=ACTIONS,
+        inference_only=inference_only,
+        model_config={**SMALL_CNN, **model_config},
+    )
+
+
+def frames_batch(module, batch_size, seq_len, seed=0, state=None):
+    rng = np.random.default_rng(seed)
+    obs = torch.from_numpy(rng.integers(0, 256, (batch_size, seq_len, 64, 64, 3), dtype=np.uint8))
+    if state is None:
+        init = module.get_initial_state()
+        state = {k: torch.from_numpy(v).unsqueeze(0).repeat(batch_size, 1) for k, v in init.items()}
+    return {Columns.OBS: obs, Columns.STATE_IN: state}
+
+
+@pytest.mark.parametrize("value_head, num_heads", [("scalar", 1), ("dve", 3)])
+def test_train_forward_shapes(value_head, num_heads):
+    module = make_module(value_head=value_head, num_value_heads=3)
+    out = module.forward_train(frames_batch(module, 4, 6))
+    assert out[Columns.ACTION_DIST_INPUTS].shape == (4, 6, 15)
+    assert out[DVE_ALPHA].shape == (4, 6, num_heads)
+    assert out[DVE_MU].shape == (4, 6, num_heads)
+    assert out[Columns.STATE_OUT]["h"].shape == (4, 16)
+    values = module.compute_values({}, embeddings=out[Columns.EMBEDDINGS])
+    assert values.shape == (4, 6)
+    torch.testing.assert_close(values, (out[DVE_ALPHA] * out[DVE_MU]).sum(-1))
+
+
+def test_lstm_state_carries_across_sequence_boundaries():
+    module = make_module(value_head="dve")
+    whole = frames_batch(module, 2, 8, seed=3)
+    first = {Columns.OBS: whole[Columns.OBS][:, :5], Columns.STATE_IN: whole[Columns.STATE_IN]}
+    out_first = module.forward_train(first)
+    second = {
+        Columns.OBS: whole[Columns.OBS][:, 5:],
+        Columns.STATE_IN: out_first[Columns.STATE_OUT],
+    }
+    out_second = module.forward_train(second)
+    out_whole = module.forward_train(whole)
+    chunked = torch.cat([out_first[DVE_ALPHA], out_second[DVE_ALPHA]], dim=1)
+    torch.testing.assert_close(chunked, out_whole[DVE_ALPHA])
+    torch.testing.assert_close(
+        torch.cat(
+            [out_first[Columns.ACTION_DIST_INPUTS], out_second[Columns.ACTION_DIST_INPUTS]], 1
+        ),
+        out_whole[Columns.ACTION_DIST_INPUTS],
+    )
+    # And the state really matters: a zero state gives different outputs.
+    fresh = {Columns.OBS: second[Columns.OBS], Columns.STATE_IN: first[Columns.STATE_IN]}
+    assert not torch.allclose(module.forward_train(fresh)[DVE_ALPHA], out_second[DVE_ALPHA])
+
+
+def test_padded_steps_skip_the_cnn_without_changing_valid_outputs():
+    module = make_module(value_head="dve")
+    batch = frames_batch(module, 3, 6, seed=5)
+    seq_lens = torch.tensor([6, 2, 4])
+    padded = dict(batch, **{Columns.SEQ_LENS: seq_lens})
+    valid = torch.arange(6).unsqueeze(0) < seq_lens.unsqueeze(1)
+    full = module.forward_train(batch)
+    skipped = module.forward_train(padded)
+    for key in (Columns.ACTION_DIST_INPUTS, DVE_ALPHA, DVE_MU):
+        torch.testing.assert_close(skipped[key][valid], full[key][valid])
+    # Padded slots saw zero features, not the frames.
+    assert torch.count_nonzero(skipped[Columns.EMBEDDINGS]["features"][~valid]) == 0
+    torch.testing.assert_close(
+        module.compute_values(padded)[valid], module.compute_values(batch)[valid]
+    )
+
+
+def test_compute_values_without_embeddings_builds_no_graph():
+    module = make_module(value_head="dve")
+    batch = frames_batch(module, 2, 3)
+    assert not module.compute_values(batch).requires_grad
+    out = module.forward_train(batch)
+    with_graph = module.compute_values(batch, embeddings=out[Columns.EMBEDDINGS])
+    assert with_graph.requires_grad
+    torch.testing.assert_close(with_graph.detach(), module.compute_values(batch))
+
+
+def test_uint8_frames_are_scaled_inside():
+    module = make_module(value_head="scalar")
+    batch = frames_batch(module, 2, 3)
+    as_float = dict(batch, **{Columns.OBS: batch[Columns.OBS].float() / 255.0})
+    torch.testing.assert_close(
+        module.forward_train(batch)[Columns.ACTION_DIST_INPUTS],
+        module.forward_train(as_float)[Columns.ACTION_DIST_INPUTS],
+    )
+
+
+def test_inference_only_copy_has_no_critic_and_loads_learner_weights():
+    learner_module = make_module(value_head="dve")
+    runner_module = make_module(inference_only=True, value_head="dve")
+    assert not hasattr(runner_module, "_value_head")
+    state = learner_module.get_state(inference_only=True)
+    assert not any(key.startswith("_value_head") for key in state)
+    runner_module.set_state(state)
+    batch = frames_batch(learner_module, 2, 1)
+    torch.testing.assert_close(
+        runner_module.forward_exploration(batch)[Columns.ACTION_DIST_INPUTS],
+        learner_module.forward_exploration(batch)[Columns.ACTION_DIST_INPUTS],
+    )
+
+
+def test_mu_input_cnn_reads_encoder_features():
+    module = make_module(value_head="dve", mu_input="cnn", num_value_heads=2)
+    assert module._value_head.mu.in_features == 32  # cnn_out_dim, not the LSTM size 16
+    out = module.forward_train(frames_batch(module, 2, 3))
+    assert out[DVE_MU].shape == (2, 3, 2)
+
+
+def test_mlp_encoder_without_lstm_for_vectors():
+    module = make_module(obs_space=VECTORS, use_lstm=False, value_head="dve", mlp_hiddens=(8,))
+    assert module.get_initial_state() == {}
+    assert not module.is_stateful()
+    out = module.forward_train({Columns.OBS: torch.randn(7, 5)})
+    assert out[Columns.ACTION_DIST_INPUTS].shape == (7, 15)
+    assert out[DVE_ALPHA].shape == (7, 3)
+
+
+def test_model_config_defaults_are_exposed_for_rllib_connectors():
+    module = make_module()
+    assert module.model_config["max_seq_len"] == 32
+    assert module.model_config["cnn_channels"] == (4, 8, 8)
+
+
+@pytest.mark.parametrize(
+    "model_config, message",
+    [
+        ({"value_head": "gmm"}, "value_head"),
+        ({"num_value_heads": 0}, "num_value_heads"),
+        ({"mu_input": "state"}, "mu_input"),
+        ({"encoder": "resnet"}, "encoder"),
+    ],
+)
+def test_bad_model_config_is_refused(model_config, message):
+    with pytest.raises(ValueError, match=message):
+        make_module(**model_config)
