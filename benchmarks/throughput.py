@@ -4,10 +4,13 @@ Runs, in one process and on one local Ray cluster bound to 127.0.0.1, the
 same PPO setting with several RLModules and reports the median over the timed
 iterations (the first iterations are warm-up):
 
-- ``stock``: RLlib's default PPO module (DefaultModelConfig with conv filters
-  and an LSTM; frames cast to float inside, as the stock encoder needs);
+- ``stock``: RLlib's default PPO module (DefaultModelConfig with RLlib's
+  default conv filters for 64x64 frames and an LSTM 256; frames cast to float
+  inside, as the stock encoder needs);
 - ``scalar``: this project's IMPALA CNN-LSTM with the scalar critic (PPO baseline);
-- ``dve``: the same with the DVE critic (N_b = 3) and L_CC on.
+- ``dve``: the same with the DVE critic (N_b = 3) and L_CC on;
+- ``scalar_bf16``: ``scalar`` with the CNN under bfloat16 autocast (opt-in
+  ``model_config["cnn_compute_dtype"]``).
 
 Setting (DESIGN.md / issue targets): coinrun easy, train batch 2048,
 minibatch 512, 1 epoch, 2 env runners x 16 envs, max_seq_len 32.
@@ -36,7 +39,7 @@ os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-VARIANTS = ("stock", "scalar", "dve")
+VARIANTS = ("stock", "scalar", "dve", "scalar_bf16")
 
 
 def build_config(variant: str, args: argparse.Namespace):
@@ -51,16 +54,19 @@ def build_config(variant: str, args: argparse.Namespace):
     if variant == "stock":
         config = PPOConfig().rl_module(
             rl_module_spec=RLModuleSpec(module_class=_stock_module_class()),
+            # conv_filters left to RLlib: its default stack for 64x64 frames.
             model_config=DefaultModelConfig(
-                conv_filters=[[16, [8, 8], 4], [32, [4, 4], 2], [256, [8, 8], 1]],
                 use_lstm=True,
                 lstm_cell_size=256,
                 max_seq_len=32,
             ),
         )
     else:
-        config = DVEPPOConfig().rl_module(model_config={"max_seq_len": 32})
-        if variant == "scalar":
+        model_config = {"max_seq_len": 32}
+        if variant.endswith("_bf16"):
+            model_config["cnn_compute_dtype"] = "bfloat16"
+        config = DVEPPOConfig().rl_module(model_config=model_config)
+        if variant.startswith("scalar"):
             config = config.dve(value_head="scalar", cc_schedule="off")
         else:
             config = config.dve(value_head="dve", num_heads=3, cc_schedule="always")
@@ -111,14 +117,21 @@ def _stock_module_class():
 
 def measure(variant: str, args: argparse.Namespace) -> dict:
     algo = build_config(variant, args).build_algo()
-    times, learner_threads = [], None
+    times, phases, learner_threads = [], [], None
     try:
         for i in range(args.warmup + args.iterations):
             start = time.perf_counter()
-            algo.train()
+            result = algo.train()
             elapsed = time.perf_counter() - start
             if i >= args.warmup:
                 times.append(elapsed)
+                timers = result.get("timers", {})
+                phases.append(
+                    {
+                        "sampling_s": timers.get("env_runner_sampling_timer"),
+                        "learner_update_s": timers.get("learner_update_timer"),
+                    }
+                )
             print(
                 f"  {variant}: iteration {i + 1}/{args.warmup + args.iterations} "
                 f"{elapsed:.2f} s{' (warm-up)' if i < args.warmup else ''}",
@@ -136,6 +149,8 @@ def measure(variant: str, args: argparse.Namespace) -> dict:
     return {
         "variant": variant,
         "iteration_seconds": times,
+        # RLlib's own timers (exponential moving averages, so they lag a little).
+        "rllib_phase_timers": phases,
         "median_iteration_seconds": median,
         "env_steps_per_second": args.train_batch / median,
         "learner_torch_threads": learner_threads,

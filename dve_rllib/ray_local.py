@@ -18,6 +18,7 @@ Ray is imported (and ``ray get-auth-token --generate`` once).
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import shutil
 import signal
@@ -45,15 +46,22 @@ def loopback_environment() -> None:
     driver of a multi-node cluster needs its real address.
     """
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    # Nothing leaves the machine: no usage statistics either.
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     constants = sys.modules.get("ray._private.ray_constants")
     if constants is not None:
         constants.ENABLE_RAY_CLUSTER = False
 
 
 def is_loopback_address(address: str) -> bool:
-    """True for "127.x.y.z:PORT", "localhost:PORT" and "[::1]:PORT"."""
-    host = address.rsplit(":", 1)[0].strip("[]")
-    return host == "localhost" or host == "::1" or host.startswith("127.")
+    """True for "127.x.y.z:PORT", "localhost:PORT", "[::1]:PORT" (also with a scheme)."""
+    host = address.split("://")[-1].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def free_port() -> int:

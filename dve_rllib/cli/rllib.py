@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import difflib
 import io
-import ipaddress
 import os
 import re
 import sys
@@ -26,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from dve_rllib.cli import experiment
 from dve_rllib.cli.experiment import ExperimentError, PreparedExperiment
-from dve_rllib.ray_local import loopback_environment
+from dve_rllib.ray_local import is_loopback_address, loopback_environment
 
 if TYPE_CHECKING:
     from ray.tune import Callback, Result, ResultGrid
@@ -160,8 +159,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 def train_file(args: argparse.Namespace) -> int:
     """`rllib train file`: validate everything, then start Ray and run Tune."""
     local = args.ray_address is None
-    if local or _is_loopback_address(args.ray_address):
-        _keep_ray_on_loopback()
+    if local or is_loopback_address(args.ray_address):
+        # Else a local node binds to the machine's network address.
+        loopback_environment()
     try:
         prepared = _prepare(args)
     except ExperimentError as err:
@@ -214,33 +214,6 @@ def _prepare(args: argparse.Namespace) -> list[PreparedExperiment]:
 # --------------------------------------------------------------------------
 # Ray
 # --------------------------------------------------------------------------
-
-
-def _is_loopback_address(address: str) -> bool:
-    host = address.split("://")[-1].rsplit(":", 1)[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def _keep_ray_on_loopback() -> None:
-    """Makes the Ray node this process starts or joins use 127.0.0.1.
-
-    Without it a local `ray.init()` binds its ports to the machine's network
-    address (all interfaces, checked with `ss -ltn`), and even
-    `_node_ip_address="127.0.0.1"` is turned back into that address.
-    """
-    loopback_environment()  # RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    constants = sys.modules.get("ray._private.ray_constants")
-    if constants is not None:
-        # Ray was imported before this ran (dve_rllib's package import may do
-        # it) and has read the variable already; the flag is looked up on the
-        # module at ray.init time, so setting it still takes effect.
-        constants.ENABLE_RAY_CLUSTER = False
 
 
 def _init_ray(address: str | None) -> None:

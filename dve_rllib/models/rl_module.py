@@ -8,6 +8,8 @@ model_config keys (defaults in :data:`DEFAULT_MODEL_CONFIG`, the paper's):
 - ``encoder``: ``"auto"`` (IMPALA CNN for [H, W, C] observations, MLP for
   vectors), ``"impala_cnn"`` or ``"mlp"``.
 - ``cnn_channels`` (16, 32, 32), ``cnn_out_dim`` 256, ``mlp_hiddens`` (64, 64).
+- ``cnn_compute_dtype``: ``"float32"`` (default) or ``"bfloat16"`` (autocast
+  for the CNN only; opt-in, for hardware with native bfloat16).
 - ``use_lstm`` True, ``lstm_cell_size`` 256, ``max_seq_len`` 32.
 - ``value_head``: ``"scalar"`` or ``"dve"``; ``num_value_heads`` N_b (dve only);
   ``mu_input``: ``"lstm"`` (default) or ``"cnn"``: what the value hypotheses
@@ -41,7 +43,7 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
-from dve_rllib.models.encoders import ImpalaCNN, MLPEncoder
+from dve_rllib.models.encoders import COMPUTE_DTYPES, ImpalaCNN, MLPEncoder
 from dve_rllib.models.value_heads import DVEValueHead
 
 # Extra keys of the train forward pass, read by the DVE learner.
@@ -52,6 +54,7 @@ DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "encoder": "auto",
     "cnn_channels": (16, 32, 32),
     "cnn_out_dim": 256,
+    "cnn_compute_dtype": "float32",
     "mlp_hiddens": (64, 64),
     "use_lstm": True,
     "lstm_cell_size": 256,
@@ -65,6 +68,7 @@ _CHOICES = {
     "encoder": ("auto", "impala_cnn", "mlp"),
     "value_head": ("scalar", "dve"),
     "mu_input": ("lstm", "cnn"),
+    "cnn_compute_dtype": COMPUTE_DTYPES,
 }
 
 
@@ -104,7 +108,9 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         if encoder == "auto":
             encoder = "impala_cnn" if len(obs_shape) == 3 else "mlp"
         if encoder == "impala_cnn":
-            self._encoder = ImpalaCNN(obs_shape, cfg["cnn_channels"], int(cfg["cnn_out_dim"]))
+            self._encoder = ImpalaCNN(
+                obs_shape, cfg["cnn_channels"], int(cfg["cnn_out_dim"]), cfg["cnn_compute_dtype"]
+            )
         else:
             if len(obs_shape) != 1:
                 raise ValueError(f"the MLP encoder needs vector observations, got {obs_shape}")

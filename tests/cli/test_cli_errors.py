@@ -175,3 +175,17 @@ def test_storage_path_that_is_a_file(tmp_path: Path, storage_kind: str) -> None:
     completed = rllib("train", "file", str(path), *options, cwd=tmp_path)
     assert completed.returncode == 2
     assert f"storage path {target}: exists and is not a directory" in completed.stderr
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ('{"dve_num_heads": 0}', "dve_num_heads"),
+        ('{"dve_k1": -1.0}', "dve_k1"),
+        ('{"dve_cc_schedule": "sometimes"}', "dve_cc_schedule"),
+    ],
+)
+def test_invalid_dve_option_of_a_tuned_example(tmp_path: Path, override: str, message: str) -> None:
+    tuned = Path(__file__).resolve().parents[2] / "tuned_examples" / "plunder_sparse_dve.yaml"
+    stderr, _ = train_file(tmp_path, tuned.read_text(), "--config", override)
+    assert message in stderr

@@ -150,8 +150,26 @@ def test_model_config_defaults_are_exposed_for_rllib_connectors():
         ({"num_value_heads": 0}, "num_value_heads"),
         ({"mu_input": "state"}, "mu_input"),
         ({"encoder": "resnet"}, "encoder"),
+        ({"cnn_compute_dtype": "float16"}, "cnn_compute_dtype"),
     ],
 )
 def test_bad_model_config_is_refused(model_config, message):
     with pytest.raises(ValueError, match=message):
         make_module(**model_config)
+
+
+def test_bfloat16_cnn_is_opt_in_and_close_to_float32():
+    reference = make_module(value_head="dve")
+    mixed = make_module(value_head="dve", cnn_compute_dtype="bfloat16")
+    mixed.load_state_dict(reference.state_dict())
+    batch = frames_batch(reference, 2, 3)
+    out_ref = reference.forward_train(batch)
+    out_mixed = mixed.forward_train(batch)
+    assert out_mixed[Columns.EMBEDDINGS]["features"].dtype == torch.float32
+    torch.testing.assert_close(
+        out_mixed[Columns.ACTION_DIST_INPUTS],
+        out_ref[Columns.ACTION_DIST_INPUTS],
+        atol=0.05,
+        rtol=0.05,
+    )
+    assert reference.model_config["cnn_compute_dtype"] == "float32"
