@@ -39,3 +39,55 @@ def ray_session(ray_cluster):
         yield ray_cluster
     finally:
         ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(ray_cluster, tmp_path_factory):
+    """A real DVEPPO checkpoint (Sparse DVE, 3 heads, small CNN-LSTM, 2 iterations on coinrun).
+
+    Trained once per session on the session's cluster; the analysis and
+    evaluation tests load it like a user's checkpoint.
+    """
+    import ray
+
+    from dve_rllib import DVEPPOConfig
+
+    config = (
+        DVEPPOConfig()
+        .environment(
+            "procgen",
+            env_config={
+                "env_name": "coinrun",
+                "distribution_mode": "easy",
+                "num_levels": 20,
+                "level_split": "train",
+            },
+        )
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=4, rollout_fragment_length=32)
+        .env_runners(gym_env_vectorize_mode="vector_entry_point")
+        .training(train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1)
+        .rl_module(
+            model_config={
+                "cnn_channels": (4, 8, 8),
+                "cnn_out_dim": 32,
+                "lstm_cell_size": 16,
+                "max_seq_len": 16,
+            }
+        )
+        .dve(value_head="dve", num_heads=3, cc_schedule="always")
+        .debugging(seed=3)
+    )
+    ray.init(address=ray_cluster.address, log_to_driver=False)
+    try:
+        algo = config.build_algo()
+        try:
+            for _ in range(2):
+                algo.train()
+            path = algo.save_to_path(
+                str(tmp_path_factory.mktemp("tiny_checkpoint") / "checkpoint_000001")
+            )
+        finally:
+            algo.stop()
+    finally:
+        ray.shutdown()
+    return path

@@ -26,10 +26,13 @@ from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import (
     ENV_RUNNER_RESULTS,
     EPISODE_LEN_MEAN,
+    EPISODE_RETURN_MEAN,
+    EVALUATION_RESULTS,
     NUM_ENV_STEPS_SAMPLED,
 )
 
 from dve_rllib.algorithms.cc_schedule import SCHEDULES, CCSchedule, PlateauRule
+from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
 
 VALUE_HEADS = ("scalar", "dve")
 MU_INPUTS = ("lstm", "cnn")
@@ -227,6 +230,7 @@ class DVEPPO(PPO):
             "cc_active": float(self._cc_schedule.active),
             "cc_switch_env_step": _or_minus_one(self._cc_schedule.switch_env_step),
             "env_steps": self._cc_schedule.env_steps,
+            **_navigation_efficiencies(result),
         }
         return result
 
@@ -246,6 +250,22 @@ class DVEPPO(PPO):
     def _push_cc_state(self) -> None:
         active, step = self._cc_schedule.active, self._cc_schedule.switch_env_step
         self.learner_group.foreach_learner(lambda learner: learner.set_cc_state(active, step))
+
+
+def _navigation_efficiencies(result: dict) -> dict[str, float]:
+    """Table 1's navigation efficiency (x 1e-2) of the training and the evaluation episodes."""
+    out = {}
+    groups = {
+        "train": result.get(ENV_RUNNER_RESULTS, {}),
+        "evaluation": result.get(EVALUATION_RESULTS, {}).get(ENV_RUNNER_RESULTS, {}),
+    }
+    for name, metrics in groups.items():
+        if EPISODE_RETURN_MEAN in metrics and EPISODE_LEN_MEAN in metrics:
+            efficiency = navigation_efficiency(
+                metrics[EPISODE_RETURN_MEAN], metrics[EPISODE_LEN_MEAN]
+            )
+            out[f"{name}_navigation_efficiency_x1e-2"] = efficiency * NAV_EFFICIENCY_DISPLAY_SCALE
+    return out
 
 
 def _is_int(value: Any) -> bool:

@@ -832,8 +832,11 @@ def resolve_algorithm(run: str, where: str) -> type[Algorithm]:
     from ray.tune.error import TuneError
     from ray.tune.registry import TRAINABLE_CLASS, get_trainable_cls
 
-    import dve_rllib  # noqa: F401  (its import registers DVEPPO and our envs with Tune)
+    import dve_rllib
 
+    # Registered at import, but a ray.shutdown() in this process since then
+    # (tests, notebooks) empties Tune's registry: register again (idempotent).
+    dve_rllib.register()
     try:
         algo_cls = get_trainable_cls(run)
     except TuneError:

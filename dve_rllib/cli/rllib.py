@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import importlib
 import io
 import os
 import re
@@ -90,6 +91,10 @@ examples:
 """
 
 
+# Modules that each add one subcommand with register_cli(subcommands).
+ANALYSIS_COMMANDS = ("dve_rllib.analysis.evaluate",)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser; each command adds its own subparser."""
     parser = argparse.ArgumentParser(
@@ -99,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_train_parser(commands)
+    for module in ANALYSIS_COMMANDS:
+        importlib.import_module(module).register_cli(commands)
     return parser
 
 
@@ -152,8 +159,14 @@ def _add_train_parser(commands: argparse._SubParsersAction) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    from dve_rllib.analysis import AnalysisError
+
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except AnalysisError as err:
+        print(f"rllib: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 def train_file(args: argparse.Namespace) -> int:

@@ -56,7 +56,9 @@ def test_invalid_dve_options_raise_value_error_naming_the_option(options, messag
 
 
 def test_dve_keys_in_model_config_are_refused():
-    config = DVEPPOConfig().environment("CartPole-v1").rl_module(model_config={"num_value_heads": 5})
+    config = (
+        DVEPPOConfig().environment("CartPole-v1").rl_module(model_config={"num_value_heads": 5})
+    )
     with pytest.raises(ValueError, match="num_value_heads.*dve_num_heads"):
         config.validate()
 

@@ -58,6 +58,11 @@ def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
     # Scalar critic: one head, attention identically 1.
     assert learner["dve_confusion"] == pytest.approx(1.0)
     assert any(not torch.equal(before[name], after[name]) for name in before)
+    runners = last["env_runners"]
+    if "episode_len_mean" in runners:  # at least one episode finished
+        assert last["dve"]["train_navigation_efficiency_x1e-2"] == pytest.approx(
+            100 * runners["episode_return_mean"] / runners["episode_len_mean"]
+        )
     assert not any(name.startswith("_value_head.alpha") for name in after)
 
 

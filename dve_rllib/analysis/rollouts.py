@@ -1,0 +1,233 @@
+"""Load a trained DVEPPO agent from a checkpoint and play ProcGen episodes with it.
+
+Shared by ``rllib evaluate`` and the analysis commands: they need, per step,
+more than RLlib's env runners report (the attention alpha, the hypotheses
+mu, the value, the LSTM latent, the CNN features, optionally the frame), so
+episodes are played here with the full module (critic included) directly.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dve_rllib.analysis import AnalysisError
+
+# Where an RLlib (new API stack) algorithm checkpoint keeps the learner's module.
+MODULE_SUBDIR = Path("learner_group") / "learner" / "rl_module" / "default_policy"
+CTOR_ARGS_FILE = "class_and_ctor_args.pkl"
+
+
+@dataclass
+class Agent:
+    """A trained module (with its critic) and the training config it came from."""
+
+    module: Any  # dve_rllib.models.rl_module.ActorCriticRLModule
+    config: dict[str, Any]
+    checkpoint: Path
+
+    @property
+    def env_config(self) -> dict[str, Any]:
+        return dict(self.config.get("env_config") or {})
+
+    @property
+    def num_heads(self) -> int:
+        return self.module._value_head.num_heads
+
+
+@dataclass
+class EpisodeRecord:
+    """One played episode, step-aligned arrays (T = episode length)."""
+
+    level_seed: int
+    rewards: np.ndarray  # [T]
+    alpha: np.ndarray  # [T, N_b]
+    mu: np.ndarray  # [T, N_b]
+    values: np.ndarray  # [T]
+    latents: np.ndarray  # [T, latent]
+    features: np.ndarray  # [T, features]
+    frames: np.ndarray | None = None  # [T, H, W, C] uint8 when recorded
+    solved: bool | None = None
+
+    @property
+    def total_reward(self) -> float:
+        return float(self.rewards.sum())
+
+    @property
+    def length(self) -> int:
+        return int(self.rewards.shape[0])
+
+
+def load_agent(checkpoint: str | Path) -> Agent:
+    """Loads the learner's module and the config of an RLlib DVEPPO checkpoint.
+
+    Raises AnalysisError naming the path for a missing path, a directory that
+    is not an RLlib algorithm checkpoint, and a checkpoint of another kind
+    (another algorithm or module).
+    """
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    from dve_rllib.models.rl_module import ActorCriticRLModule
+
+    path = Path(checkpoint).expanduser().resolve()
+    if not path.exists():
+        raise AnalysisError(f"{path}: no such checkpoint")
+    if not path.is_dir():
+        raise AnalysisError(f"{path}: a checkpoint is a directory, this is a file")
+    module_dir = path / MODULE_SUBDIR
+    ctor_file = path / CTOR_ARGS_FILE
+    if not module_dir.is_dir() or not ctor_file.is_file():
+        raise AnalysisError(
+            f"{path}: not an RLlib algorithm checkpoint (expected {MODULE_SUBDIR}/ and "
+            f"{CTOR_ARGS_FILE}; pass a checkpoint_NNNNNN directory of a DVEPPO trial)"
+        )
+    with ctor_file.open("rb") as handle:
+        ctor = pickle.load(handle)
+    config = _config_dict(ctor)
+    algo_class = getattr(ctor.get("class"), "__name__", str(ctor.get("class")))
+    if "dve_value_head" not in config:
+        raise AnalysisError(
+            f"{path}: checkpoint of the wrong kind: a {algo_class} checkpoint, not DVEPPO"
+        )
+    module = RLModule.from_checkpoint(module_dir)
+    if not isinstance(module, ActorCriticRLModule):
+        raise AnalysisError(
+            f"{path}: checkpoint of the wrong kind: its module is {type(module).__name__}, "
+            "not dve_rllib's ActorCriticRLModule"
+        )
+    module.eval()
+    return Agent(module=module, config=config, checkpoint=path)
+
+
+def _config_dict(ctor: dict[str, Any]) -> dict[str, Any]:
+    args = ctor.get("ctor_args_and_kwargs", ((), {}))
+    positional, keyword = args
+    config = keyword.get("config", positional[0] if positional else None)
+    if config is None:
+        return {}
+    return config.to_dict() if hasattr(config, "to_dict") else dict(config)
+
+
+@dataclass
+class _Slot:
+    """Bookkeeping for one sub-env: episodes still to play and the open episode."""
+
+    quota: int
+    steps: dict[str, list] = field(default_factory=dict)
+
+    def clear(self) -> None:
+        self.steps = {
+            key: [] for key in ("rewards", "alpha", "mu", "values", "latents", "features", "frames")
+        }
+
+
+def play_episodes(
+    agent: Agent,
+    env_config: dict[str, Any],
+    num_episodes: int,
+    *,
+    explore: bool = True,
+    record_frames: bool = False,
+    num_envs: int = 8,
+    seed: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[EpisodeRecord]:
+    """Plays ``num_episodes`` full episodes with the agent's module.
+
+    Each of ``num_envs`` parallel games plays a fixed share of the episodes
+    (not "the first N to finish", which would favour short episodes).
+    ``explore`` samples actions from the policy (as in training and in the
+    paper's evaluation); False takes the most likely action.
+    """
+    from ray.rllib.core.columns import Columns
+
+    from dve_rllib.envs import ProcgenVectorEnv
+    from dve_rllib.models.rl_module import DVE_ALPHA, DVE_MU
+
+    if num_episodes < 1:
+        raise AnalysisError(f"--episodes must be >= 1, got {num_episodes}")
+    num_envs = max(1, min(num_envs, num_episodes))
+    quotas = [
+        num_episodes // num_envs + (1 if i < num_episodes % num_envs else 0)
+        for i in range(num_envs)
+    ]
+    slots = [_Slot(quota=q) for q in quotas]
+    for slot in slots:
+        slot.clear()
+    try:
+        env = ProcgenVectorEnv({**env_config, "num_envs": num_envs})
+    except ValueError as err:
+        raise AnalysisError(f"env_config {env_config}: {err}") from None
+    module = agent.module
+    generator = torch.Generator().manual_seed(0 if seed is None else seed)
+    records: list[EpisodeRecord] = []
+    try:
+        obs, infos = env.reset(seed=seed)
+        initial = module.get_initial_state()
+        state = {k: torch.from_numpy(np.stack([v] * num_envs)) for k, v in initial.items()}
+        just_reset = np.zeros(num_envs, dtype=bool)  # this step is an autoreset step
+        while len(records) < num_episodes:
+            with torch.no_grad():
+                batch = {Columns.OBS: torch.from_numpy(obs).unsqueeze(1), Columns.STATE_IN: state}
+                out = module.forward_train(batch)
+                logits = out[Columns.ACTION_DIST_INPUTS][:, 0]
+                if explore:
+                    actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[
+                        :, 0
+                    ]
+                else:
+                    actions = logits.argmax(-1)
+                values = module.compute_values(batch, embeddings=out[Columns.EMBEDDINGS])[:, 0]
+            next_obs, rewards, terminated, truncated, infos = env.step(actions.numpy())
+            done = terminated | truncated
+            for i, slot in enumerate(slots):
+                if just_reset[i] or slot.quota == 0:
+                    continue
+                steps = slot.steps
+                steps["rewards"].append(float(rewards[i]))
+                steps["alpha"].append(out[DVE_ALPHA][i, 0].numpy())
+                steps["mu"].append(out[DVE_MU][i, 0].numpy())
+                steps["values"].append(float(values[i]))
+                steps["latents"].append(out[Columns.EMBEDDINGS]["latent"][i, 0].numpy())
+                steps["features"].append(out[Columns.EMBEDDINGS]["features"][i, 0].numpy())
+                if record_frames:
+                    steps["frames"].append(obs[i].copy())
+                if done[i]:
+                    records.append(_finish(slot, infos, i, record_frames))
+                    slot.quota -= 1
+                    slot.clear()
+                    if progress is not None:
+                        progress(len(records), num_episodes)
+            state = out[Columns.STATE_OUT]
+            # After an autoreset step the sub-env shows a new episode's first
+            # frame: its LSTM starts from the initial state again.
+            for i in np.flatnonzero(just_reset):
+                for key, value in initial.items():
+                    state[key][i] = torch.from_numpy(value)
+            just_reset = done
+            obs = next_obs
+    finally:
+        env.close()
+    return records
+
+
+def _finish(slot: _Slot, infos: dict[str, Any], index: int, record_frames: bool) -> EpisodeRecord:
+    steps = slot.steps
+    solved = infos.get("prev_level_complete")
+    return EpisodeRecord(
+        level_seed=int(infos["level_seed"][index]),
+        rewards=np.asarray(steps["rewards"], dtype=np.float32),
+        alpha=np.stack(steps["alpha"]),
+        mu=np.stack(steps["mu"]),
+        values=np.asarray(steps["values"], dtype=np.float32),
+        latents=np.stack(steps["latents"]),
+        features=np.stack(steps["features"]),
+        frames=np.stack(steps["frames"]) if record_frames else None,
+        solved=None if solved is None else bool(solved[index]),
+    )

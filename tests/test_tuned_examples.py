@@ -1,0 +1,57 @@
+"""The tuned examples are current, valid, and carry the paper's settings."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from dve_rllib.cli import experiment
+
+TUNED = Path(__file__).resolve().parents[1] / "tuned_examples"
+sys.path.insert(0, str(TUNED))
+import generate  # noqa: E402
+
+YAMLS = sorted(TUNED.glob("*.yaml"))
+
+
+def test_generated_files_are_current():
+    assert generate.main(["--check"]) == 0
+
+
+def test_every_game_has_its_three_variants():
+    names = {p.name for p in YAMLS}
+    for game in generate.PAPER_GAMES:
+        for kind in ("ppo", "dve", "sparse_dve"):
+            assert f"{game}_{kind}.yaml" in names
+
+
+@pytest.mark.parametrize("path", YAMLS, ids=[p.name for p in YAMLS])
+def test_each_file_passes_the_cli_validation(path):
+    # The same checks `rllib train file` runs before starting Ray
+    # (keys, types, the algorithm's own validate()).
+    for spec in experiment.parse_experiments(experiment.load_yaml(path), str(path)):
+        prepared = experiment.prepare_experiment(spec)
+        assert prepared is not None
+
+
+def _config(name):
+    [spec] = experiment.parse_experiments(experiment.load_yaml(TUNED / name), name)
+    return spec.config
+
+
+@pytest.mark.parametrize("game", generate.PAPER_GAMES)
+def test_paper_settings_and_class_schedules(game):
+    ppo, dve, sparse = (_config(f"{game}_{kind}.yaml") for kind in ("ppo", "dve", "sparse_dve"))
+    for config in (ppo, dve, sparse):
+        assert config["env_config"]["distribution_mode"] == "hard"
+        assert config["env_config"]["num_levels"] == 500
+        assert config["evaluation_config"]["env_config"]["level_split"] == "test"
+        assert config["gamma"] == 0.999 and config["lambda"] == 0.95 and config["lr"] == 5e-4
+    assert ppo["dve_value_head"] == "scalar" and ppo["dve_cc_schedule"] == "off"
+    assert dve["dve_value_head"] == "dve" and dve["dve_cc_schedule"] == "off"
+    assert (sparse["dve_k1"], sparse["dve_k2"]) == (0.1, 1.0)
+    if game in generate.CLASS_1:
+        assert sparse["dve_cc_schedule"] == "always"
+    else:
+        assert sparse["dve_cc_schedule"] == "after"
+        assert sparse["dve_cc_after_env_steps"] == 50_000_000
