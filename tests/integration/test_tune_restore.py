@@ -35,7 +35,8 @@ def test_switch_and_its_step_survive_a_tune_restore(ray_session, tmp_path):
 
     Callback.marker = marker
     config = tiny_config(value_head="dve", num_heads=2, cc_schedule="after", cc_after_env_steps=200)
-    config = config.callbacks(Callback)
+    # Under Tune the trial itself takes a CPU: one env runner keeps it within 2.
+    config = config.callbacks(Callback).env_runners(num_env_runners=1)
     tuner = tune.Tuner(
         "DVEPPO",
         param_space=config,
