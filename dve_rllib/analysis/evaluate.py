@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dve_rllib.analysis import AnalysisError
+from dve_rllib.analysis import AnalysisError, prepare_out_dir, write_files
 from dve_rllib.metrics import Episode, summarize, summarize_per_level
 
 GIF_SCALE = 4  # 64x64 frames shown at 256x256
@@ -148,20 +146,9 @@ def _print_report(report: dict[str, Any]) -> None:
 
 
 def write_atomically(path: Path, data: bytes) -> None:
-    """Writes via a temp file in the same directory: no half-written file, ever."""
+    """Writes one file via a temp file in its directory: never a half-written file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the file from others
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_files(prepare_out_dir(path.parent), {path.name: data})
 
 
 def attention_gif(records) -> bytes:

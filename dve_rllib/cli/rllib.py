@@ -92,7 +92,11 @@ examples:
 
 
 # Modules that each add one subcommand with register_cli(subcommands).
-ANALYSIS_COMMANDS = ("dve_rllib.analysis.evaluate",)
+ANALYSIS_COMMANDS = (
+    "dve_rllib.analysis.evaluate",
+    "dve_rllib.analysis.results",
+    "dve_rllib.analysis.value_clusters",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
