@@ -1,7 +1,8 @@
 """The paper's evaluation and analyses: results tables, the testbed study, value clusters.
 
-Each command module exposes ``register_cli(subcommands)``, which adds its
-``rllib`` subcommand; the commands raise :class:`AnalysisError` for bad input
+The command modules listed in ``dve_rllib.cli.rllib.ANALYSIS_COMMANDS``
+expose ``register_cli(subcommands)``, which adds their ``rllib`` subcommands
+(``value_clusters`` adds the ``analyze`` group, ``decomposition`` joins it); the commands raise :class:`AnalysisError` for bad input
 (a missing path, an empty run directory, a checkpoint of the wrong kind),
 which the CLI turns into one message and exit status 2.
 """
