@@ -13,10 +13,12 @@ from dve_rllib.envs.procgen import (
     make_procgen,
     procgen_time_limit,
 )
+from dve_rllib.envs.testbed import MultiSceneTestbed
 
 __all__ = [
     "PROCGEN_GAMES",
     "PROCGEN_TIME_LIMITS",
+    "MultiSceneTestbed",
     "ProcgenEnv",
     "ProcgenVectorEnv",
     "evaluation_env_config",
@@ -38,3 +40,4 @@ def register_envs() -> None:
     from ray.tune.registry import register_env
 
     register_env("procgen", make_procgen)
+    register_env("dve_testbed", MultiSceneTestbed)
