@@ -85,7 +85,7 @@ class LocalHead:
         """The processes of this head: GCS, raylet, agents, workers."""
         return _pids_of_head(self.temp_dir)
 
-    def stop(self, timeout_s: float = 20.0) -> None:
+    def stop(self, timeout_s: float = 5.0) -> None:
         """Stops this head's processes only (``ray stop`` would stop every Ray on the machine)."""
         pids = self.pids()
         for pid in pids:

@@ -698,15 +698,27 @@ class ConfigSchema:
             for k, v in defaults.items()
             if type(v) is type(DEPRECATED_VALUE) and v == DEPRECATED_VALUE
         }
+        # Renamed settings: RLlib's getters raise only the first time in a
+        # process (log_once), their setters every time, so ask the setters
+        # (on a throwaway config, with the value the getter gave).
+        probe = algo_cls.get_default_config()
         for klass in type(default).__mro__:
             for name, attr in vars(klass).items():
                 if not isinstance(attr, property) or attr.fset is None or name in defaults:
                     continue
                 try:
                     defaults[name] = getattr(default, name)
-                except ValueError as err:  # RLlib's getters of renamed settings raise this
+                except ValueError as err:
                     defaults[name] = None
                     deprecated[name] = _first_line(err)
+                    continue
+                try:
+                    setattr(probe, name, defaults[name])
+                except ValueError as err:
+                    defaults[name] = None
+                    deprecated[name] = _first_line(err)
+                except TypeError:
+                    pass
         for key in SPECIAL_CONFIG_KEYS:
             defaults[key] = {}
         aliases = {

@@ -144,7 +144,9 @@ def _recorded_cartpole_curve():
 
     path = Path(__file__).parent / "data" / "cartpole_episode_len.csv"
     with path.open() as handle:
-        return [(int(float(steps)), float(length)) for steps, length in list(csv.reader(handle))[1:]]
+        return [
+            (int(float(steps)), float(length)) for steps, length in list(csv.reader(handle))[1:]
+        ]
 
 
 @pytest.mark.parametrize("window, patience", [(6_000, 3), (10_000, 2), (10_000, 3), (20_000, 3)])
@@ -152,7 +154,10 @@ def test_plateau_on_a_recorded_curve_switches_after_the_rise(window, patience):
     # The recorded length rises from ~20 to ~150-180 within 36k steps, then
     # stays flat and noisy around 100-160 until 120k.
     curve = _recorded_cartpole_curve()
-    schedule = CCSchedule(kind="plateau", plateau=PlateauRule(window_env_steps=window, min_growth=0.05, patience=patience))
+    schedule = CCSchedule(
+        kind="plateau",
+        plateau=PlateauRule(window_env_steps=window, min_growth=0.05, patience=patience),
+    )
     previous = 0
     for steps, length in curve:
         schedule.observe(steps - previous, length)

@@ -39,8 +39,13 @@ def main() -> int:
         for i in range(60):
             result = algo.train()
             runners = result["env_runners"]
-            rows.append((runners["num_env_steps_sampled_lifetime"], runners.get("episode_len_mean")))
-            print(f"iteration {i + 1}: steps {rows[-1][0]}, mean episode length {rows[-1][1]}", flush=True)
+            rows.append(
+                (runners["num_env_steps_sampled_lifetime"], runners.get("episode_len_mean"))
+            )
+            print(
+                f"iteration {i + 1}: steps {rows[-1][0]}, mean episode length {rows[-1][1]}",
+                flush=True,
+            )
         algo.stop()
     finally:
         ray.shutdown()
