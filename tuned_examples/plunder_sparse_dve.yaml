@@ -7,10 +7,11 @@
 # "4 parallel workers for gradient computations" reads in RLlib as 4
 # data-parallel learners (num_learners: 4), each with one env runner of 64 envs
 # x 256 steps (train_batch_size_per_learner 16384, 8 minibatches of 2048), so
-# this needs 4 + 4 + 1 CPUs (GPUs for the learners help); on a small machine
-# override, e.g. --config '{"num_learners": 0, "num_env_runners": 2,
+# one trial needs 10 CPUs (itself, 4 learners, 4 env runners, 1 evaluation
+# runner; GPUs for the learners help). On 2 CPUs override, e.g.
+# --config '{"num_learners": 0, "num_env_runners": 1,
 # "num_envs_per_env_runner": 16, "train_batch_size_per_learner": 2048,
-# "minibatch_size": 512}'.
+# "minibatch_size": 512, "evaluation_num_env_runners": 0}'.
 # Deviations from Cobbe et al. that RLlib imposes: vf_clip_param clips the
 # squared value error (RLlib), not the value change (PPO2); rewards are not
 # normalised.
