@@ -68,7 +68,16 @@ def make_params(
     return params
 
 
-def _eval_block(iteration: int, reward: float, length: float) -> dict[str, Any]:
+def _episode_block(
+    reward: float,
+    length: float,
+    episodes: int,
+    episodes_lifetime: float,
+    steps: int,
+    steps_lifetime: float,
+    weights_seq_no: float,
+) -> dict[str, Any]:
+    """An env_runners block as RLlib 2.60 writes it (every episode with this reward and length)."""
     return {
         "episode_return_mean": reward,
         "episode_return_min": reward,
@@ -78,12 +87,19 @@ def _eval_block(iteration: int, reward: float, length: float) -> dict[str, Any]:
         "episode_len_max": length,
         "agent_episode_return_mean": {"default_agent": reward},
         "module_episode_return_mean": {"default_policy": reward},
-        "num_episodes": 10,
-        "num_episodes_lifetime": 10.0,  # not cumulative over evaluations (as in RLlib 2.60)
-        "num_env_steps_sampled": int(10 * length),
-        "num_env_steps_sampled_lifetime": float(10 * length),
-        "weights_seq_no": float(iteration),
+        "num_episodes": episodes,
+        "num_episodes_lifetime": episodes_lifetime,
+        "num_env_steps_sampled": steps,
+        "num_env_steps_sampled_lifetime": steps_lifetime,
+        "weights_seq_no": weights_seq_no,
     }
+
+
+def _eval_block(iteration: int, reward: float, length: float) -> dict[str, Any]:
+    # num_episodes_lifetime is not cumulative over evaluations (as in RLlib 2.60).
+    return _episode_block(
+        reward, length, 10, 10.0, int(10 * length), float(10 * length), float(iteration)
+    )
 
 
 def _nan_block(last: dict[str, Any]) -> dict[str, Any]:
@@ -111,21 +127,15 @@ def result_rows(
         episodes += 2
         steps = iteration * STEPS_PER_ITERATION
         row: dict[str, Any] = {
-            "env_runners": {
-                "episode_return_mean": reward,
-                "episode_return_min": reward,
-                "episode_return_max": reward,
-                "episode_len_mean": length,
-                "episode_len_min": length,
-                "episode_len_max": length,
-                "agent_episode_return_mean": {"default_agent": reward},
-                "module_episode_return_mean": {"default_policy": reward},
-                "num_episodes": 2,
-                "num_episodes_lifetime": float(episodes),
-                "num_env_steps_sampled": STEPS_PER_ITERATION,
-                "num_env_steps_sampled_lifetime": float(steps),
-                "weights_seq_no": float(iteration - 1),
-            },
+            "env_runners": _episode_block(
+                reward,
+                length,
+                2,
+                float(episodes),
+                STEPS_PER_ITERATION,
+                float(steps),
+                float(iteration - 1),
+            ),
             "num_env_steps_sampled_lifetime": float(steps),
             "dve": {"cc_active": 1.0, "cc_switch_env_step": 0, "env_steps": steps},
             "done": iteration == len(train),
