@@ -1,15 +1,14 @@
 """The tuned examples are current, valid, and carry the paper's settings."""
 
-import sys
 from pathlib import Path
 
 import pytest
 
+from dve_rllib import variants
 from dve_rllib.cli import experiment
+from dve_rllib.tuned_examples import EXAMPLES_DIR, example_names, example_path, generate
 
 TUNED = Path(__file__).resolve().parents[1] / "tuned_examples"
-sys.path.insert(0, str(TUNED))
-import generate  # noqa: E402
 
 YAMLS = sorted(TUNED.glob("*.yaml"))
 
@@ -20,8 +19,8 @@ def test_generated_files_are_current():
 
 def test_every_game_has_its_three_variants():
     names = {p.name for p in YAMLS}
-    for game in generate.PAPER_GAMES:
-        for kind in ("ppo", "dve", "sparse_dve"):
+    for game in variants.PAPER_GAMES:
+        for kind in variants.VARIANT_SLUGS:
             assert f"{game}_{kind}.yaml" in names
 
 
@@ -39,7 +38,7 @@ def _config(name):
     return spec.config
 
 
-@pytest.mark.parametrize("game", generate.PAPER_GAMES)
+@pytest.mark.parametrize("game", variants.PAPER_GAMES)
 def test_paper_settings_and_class_schedules(game):
     ppo, dve, sparse = (_config(f"{game}_{kind}.yaml") for kind in ("ppo", "dve", "sparse_dve"))
     for config in (ppo, dve, sparse):
@@ -50,8 +49,21 @@ def test_paper_settings_and_class_schedules(game):
     assert ppo["dve_value_head"] == "scalar" and ppo["dve_cc_schedule"] == "off"
     assert dve["dve_value_head"] == "dve" and dve["dve_cc_schedule"] == "off"
     assert (sparse["dve_k1"], sparse["dve_k2"]) == (0.1, 1.0)
-    if game in generate.CLASS_1:
+    if game in variants.CLASS_1_GAMES:
         assert sparse["dve_cc_schedule"] == "always"
     else:
         assert sparse["dve_cc_schedule"] == "after"
         assert sparse["dve_cc_after_env_steps"] == 50_000_000
+
+
+def test_the_top_level_folder_is_the_shipped_package_data():
+    # `rllib train file tuned_examples/X.yaml` in a checkout and
+    # `rllib example get X` after a wheel install read the same files.
+    assert TUNED.resolve() == EXAMPLES_DIR
+    assert set(example_names()) == {p.stem for p in YAMLS}
+    assert example_path("plunder_dve") == example_path("plunder_dve.yaml") == TUNED.resolve() / "plunder_dve.yaml"
+
+
+def test_an_unknown_example_name_suggests_the_close_ones():
+    with pytest.raises(KeyError, match="plunder_dve"):
+        example_path("plunder_dev")

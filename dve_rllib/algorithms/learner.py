@@ -16,7 +16,7 @@ from dve_rllib.losses import (
     contribution,
     head_usage,
 )
-from dve_rllib.models.rl_module import DVE_ALPHA
+from dve_rllib.models.columns import DVEColumns
 
 # Learner-result keys (per module), shown in TensorBoard under learners/<module>/.
 DVE_CONFUSION = "dve_confusion"
@@ -61,7 +61,7 @@ class DVEPPOTorchLearner(PPOTorchLearner):
         total_loss = super().compute_loss_for_module(
             module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
         )
-        alpha = fwd_out.get(DVE_ALPHA)
+        alpha = fwd_out.get(DVEColumns.ALPHA)
         if alpha is None:  # a module without a DVE head: plain PPO
             return total_loss
 

@@ -13,9 +13,9 @@ import os
 import uuid
 from pathlib import Path
 
+from dve_rllib.analysis.errors import AnalysisError
 
-class AnalysisError(Exception):
-    """Bad input to an analysis command: the message names the path/key and the problem."""
+__all__ = ["AnalysisError", "prepare_out_dir", "write_files"]
 
 
 def prepare_out_dir(out_dir: str | os.PathLike) -> Path:

@@ -148,7 +148,7 @@ def play_episodes(
     from ray.rllib.core.columns import Columns
 
     from dve_rllib.envs import ProcgenVectorEnv
-    from dve_rllib.models.rl_module import DVE_ALPHA, DVE_MU
+    from dve_rllib.models.columns import DVEColumns
 
     if num_episodes < 1:
         raise AnalysisError(f"--episodes must be >= 1, got {num_episodes}")
@@ -191,8 +191,8 @@ def play_episodes(
                     continue
                 steps = slot.steps
                 steps["rewards"].append(float(rewards[i]))
-                steps["alpha"].append(out[DVE_ALPHA][i, 0].numpy())
-                steps["mu"].append(out[DVE_MU][i, 0].numpy())
+                steps["alpha"].append(out[DVEColumns.ALPHA][i, 0].numpy())
+                steps["mu"].append(out[DVEColumns.MU][i, 0].numpy())
                 steps["values"].append(float(values[i]))
                 steps["latents"].append(out[Columns.EMBEDDINGS]["latent"][i, 0].numpy())
                 steps["features"].append(out[Columns.EMBEDDINGS]["features"][i, 0].numpy())

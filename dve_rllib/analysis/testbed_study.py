@@ -62,7 +62,8 @@ from dve_rllib.envs.testbed import (
     resolve_testbed_config,
 )
 from dve_rllib.losses import confusion
-from dve_rllib.models.rl_module import DVE_ALPHA, ActorCriticRLModule
+from dve_rllib.models.columns import DVEColumns
+from dve_rllib.models.rl_module import ActorCriticRLModule
 
 VARIANTS = ("ppo", "dve", "sparse_dve")
 
@@ -180,7 +181,7 @@ def critic_outputs(
             out = module.forward_train(batch)
             values = module.compute_values(batch, embeddings=out[Columns.EMBEDDINGS])
             v_hat.append(values[:, -1].double().numpy().reshape(hist.shape[:2]))
-            delta.append(confusion(out[DVE_ALPHA][:, -1]).double().numpy().reshape(hist.shape[:2]))
+            delta.append(confusion(out[DVEColumns.ALPHA][:, -1]).double().numpy().reshape(hist.shape[:2]))
     return v_hat, delta
 
 

@@ -1,5 +1,10 @@
-"""The `rllib` command line: `rllib train file EXPERIMENT.yaml`.
+"""The `rllib` command line.
 
-Ray 2.60 removed RLlib's own CLI; `rllib.py` restores its `train file` form
-and `experiment.py` reads and validates classic experiment YAML files.
+One module per command group, listed in :data:`dve_rllib.cli.main.COMMANDS`:
+``train`` (classic experiment YAML files, the CLI that Ray 2.60 removed),
+``example`` (the tuned examples shipped with the package), ``evaluate``,
+``results`` and ``analyze``. Flags shared by several commands come from the
+parent parsers in :mod:`dve_rllib.cli.common`. Building the parser imports
+no Ray: each command imports RLlib inside its handler, so ``rllib --help``
+is fast. Nothing below ``dve_rllib.cli`` imports it.
 """

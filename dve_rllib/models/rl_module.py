@@ -43,12 +43,10 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
+from dve_rllib.models.columns import DVEColumns
 from dve_rllib.models.encoders import COMPUTE_DTYPES, ImpalaCNN, MLPEncoder
 from dve_rllib.models.value_heads import DVEValueHead
 
-# Extra keys of the train forward pass, read by the DVE learner.
-DVE_ALPHA = "dve_alpha"
-DVE_MU = "dve_mu"
 
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "encoder": "auto",
@@ -170,8 +168,8 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         out = {
             Columns.ACTION_DIST_INPUTS: self._pi(latent),
             Columns.EMBEDDINGS: embeddings,
-            DVE_ALPHA: alpha,
-            DVE_MU: mu,
+            DVEColumns.ALPHA: alpha,
+            DVEColumns.MU: mu,
         }
         if state_out is not None:
             out[Columns.STATE_OUT] = state_out

@@ -6,7 +6,8 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
-from dve_rllib.models.rl_module import DVE_ALPHA, DVE_MU, ActorCriticRLModule
+from dve_rllib.models.columns import DVEColumns
+from dve_rllib.models.rl_module import ActorCriticRLModule
 
 FRAMES = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
 VECTORS = gym.spaces.Box(-1.0, 1.0, (5,), np.float32)
@@ -38,12 +39,12 @@ def test_train_forward_shapes(value_head, num_heads):
     module = make_module(value_head=value_head, num_value_heads=3)
     out = module.forward_train(frames_batch(module, 4, 6))
     assert out[Columns.ACTION_DIST_INPUTS].shape == (4, 6, 15)
-    assert out[DVE_ALPHA].shape == (4, 6, num_heads)
-    assert out[DVE_MU].shape == (4, 6, num_heads)
+    assert out[DVEColumns.ALPHA].shape == (4, 6, num_heads)
+    assert out[DVEColumns.MU].shape == (4, 6, num_heads)
     assert out[Columns.STATE_OUT]["h"].shape == (4, 16)
     values = module.compute_values({}, embeddings=out[Columns.EMBEDDINGS])
     assert values.shape == (4, 6)
-    torch.testing.assert_close(values, (out[DVE_ALPHA] * out[DVE_MU]).sum(-1))
+    torch.testing.assert_close(values, (out[DVEColumns.ALPHA] * out[DVEColumns.MU]).sum(-1))
 
 
 def test_lstm_state_carries_across_sequence_boundaries():
@@ -57,8 +58,8 @@ def test_lstm_state_carries_across_sequence_boundaries():
     }
     out_second = module.forward_train(second)
     out_whole = module.forward_train(whole)
-    chunked = torch.cat([out_first[DVE_ALPHA], out_second[DVE_ALPHA]], dim=1)
-    torch.testing.assert_close(chunked, out_whole[DVE_ALPHA])
+    chunked = torch.cat([out_first[DVEColumns.ALPHA], out_second[DVEColumns.ALPHA]], dim=1)
+    torch.testing.assert_close(chunked, out_whole[DVEColumns.ALPHA])
     torch.testing.assert_close(
         torch.cat(
             [out_first[Columns.ACTION_DIST_INPUTS], out_second[Columns.ACTION_DIST_INPUTS]], 1
@@ -67,7 +68,7 @@ def test_lstm_state_carries_across_sequence_boundaries():
     )
     # And the state really matters: a zero state gives different outputs.
     fresh = {Columns.OBS: second[Columns.OBS], Columns.STATE_IN: first[Columns.STATE_IN]}
-    assert not torch.allclose(module.forward_train(fresh)[DVE_ALPHA], out_second[DVE_ALPHA])
+    assert not torch.allclose(module.forward_train(fresh)[DVEColumns.ALPHA], out_second[DVEColumns.ALPHA])
 
 
 def test_padded_steps_skip_the_cnn_without_changing_valid_outputs():
@@ -78,7 +79,7 @@ def test_padded_steps_skip_the_cnn_without_changing_valid_outputs():
     valid = torch.arange(6).unsqueeze(0) < seq_lens.unsqueeze(1)
     full = module.forward_train(batch)
     skipped = module.forward_train(padded)
-    for key in (Columns.ACTION_DIST_INPUTS, DVE_ALPHA, DVE_MU):
+    for key in (Columns.ACTION_DIST_INPUTS, DVEColumns.ALPHA, DVEColumns.MU):
         torch.testing.assert_close(skipped[key][valid], full[key][valid])
     # Padded slots saw zero features, not the frames.
     assert torch.count_nonzero(skipped[Columns.EMBEDDINGS]["features"][~valid]) == 0
@@ -125,7 +126,7 @@ def test_mu_input_cnn_reads_encoder_features():
     module = make_module(value_head="dve", mu_input="cnn", num_value_heads=2)
     assert module._value_head.mu.in_features == 32  # cnn_out_dim, not the LSTM size 16
     out = module.forward_train(frames_batch(module, 2, 3))
-    assert out[DVE_MU].shape == (2, 3, 2)
+    assert out[DVEColumns.MU].shape == (2, 3, 2)
 
 
 def test_mlp_encoder_without_lstm_for_vectors():
@@ -134,7 +135,7 @@ def test_mlp_encoder_without_lstm_for_vectors():
     assert not module.is_stateful()
     out = module.forward_train({Columns.OBS: torch.randn(7, 5)})
     assert out[Columns.ACTION_DIST_INPUTS].shape == (7, 15)
-    assert out[DVE_ALPHA].shape == (7, 3)
+    assert out[DVEColumns.ALPHA].shape == (7, 3)
 
 
 def test_model_config_defaults_are_exposed_for_rllib_connectors():

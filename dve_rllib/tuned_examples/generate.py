@@ -19,17 +19,19 @@ import yaml
 
 HERE = Path(__file__).resolve().parent
 
-CLASS_1 = ("coinrun", "caveflyer", "climber", "jumper")  # L_CC from the start
-CLASS_2 = ("plunder", "dodgeball", "fruitbot", "starpilot")  # L_CC after DVE pre-training
-PAPER_GAMES = CLASS_1 + CLASS_2
-
-TOTAL_ENV_STEPS = 200_000_000  # 4 workers x 50M
-# Class-2 pre-training: "50M timesteps (per worker)". Each worker trains 50M
-# steps in all, so read per worker that phase would be the whole run and L_CC
-# would never act. We read it as 50M env steps counted over all workers
-# (a quarter of the run); the count is `dve_cc_after_env_steps`.
-CLASS_2_PRETRAIN_ENV_STEPS = 50_000_000
-NUM_HEADS = 3  # the paper: N_b in [2, 5] for ProcGen; choose per game with AIC
+# The paper's games, variants and constants come from the one table in
+# dve_rllib/variants.py (also read by the testbed study, `rllib results` and
+# the tests).
+from dve_rllib.variants import (  # noqa: E402
+    CLASS_2_PRETRAIN_ENV_STEPS,
+    PAPER_GAMES,
+    PAPER_NUM_HEADS,
+    PAPER_TOTAL_ENV_STEPS,
+    VARIANT_SLUGS,
+    config_keys,
+    dve_options,
+    game_class,
+)
 
 HEADER = """\
 # {title}
@@ -93,37 +95,23 @@ def common_config(game: str) -> dict:
 
 
 def variant(game: str, kind: str) -> tuple[str, dict]:
-    config = common_config(game)
+    config = common_config(game) | config_keys(dve_options(kind, game=game))
     if kind == "ppo":
         title = f"{game}: IMPALA CNN-LSTM PPO baseline (Table 1, PPO)"
-        config |= {"dve_value_head": "scalar", "dve_cc_schedule": "off"}
     elif kind == "dve":
-        title = f"{game}: DVE, N_b = {NUM_HEADS}, without L_CC (Table 1, DVE)"
-        config |= {"dve_value_head": "dve", "dve_num_heads": NUM_HEADS, "dve_cc_schedule": "off"}
+        title = f"{game}: DVE, N_b = {PAPER_NUM_HEADS}, without L_CC (Table 1, DVE)"
+    elif game_class(game) == 1:
+        title = f"{game}: Sparse DVE, class 1: L_CC from the start (Table 1, Sparse DVE)"
     else:
-        config |= {
-            "dve_value_head": "dve",
-            "dve_num_heads": NUM_HEADS,
-            "dve_k1": 0.1,
-            "dve_k2": 1.0,
-        }
-        if game in CLASS_1:
-            title = f"{game}: Sparse DVE, class 1: L_CC from the start (Table 1, Sparse DVE)"
-            config |= {"dve_cc_schedule": "always"}
-        else:
-            title = (
-                f"{game}: Sparse DVE, class 2: L_CC after {CLASS_2_PRETRAIN_ENV_STEPS // 10**6}M "
-                "env steps of DVE pre-training (Table 1, Sparse DVE)"
-            )
-            config |= {
-                "dve_cc_schedule": "after",
-                "dve_cc_after_env_steps": CLASS_2_PRETRAIN_ENV_STEPS,
-            }
+        title = (
+            f"{game}: Sparse DVE, class 2: L_CC after {CLASS_2_PRETRAIN_ENV_STEPS // 10**6}M "
+            "env steps of DVE pre-training (Table 1, Sparse DVE)"
+        )
     experiment = {
         f"{game}-{kind.replace('_', '-')}": {
             "env": "procgen",
             "run": "DVEPPO",
-            "stop": {"num_env_steps_sampled_lifetime": TOTAL_ENV_STEPS},
+            "stop": {"num_env_steps_sampled_lifetime": PAPER_TOTAL_ENV_STEPS},
             "checkpoint_config": {
                 "checkpoint_frequency": 100,
                 "checkpoint_at_end": True,
@@ -168,9 +156,7 @@ def short_example() -> tuple[str, dict]:
                 "grad_clip": 0.5,
                 "grad_clip_by": "global_norm",
                 "model_config": {"max_seq_len": 32},
-                "dve_value_head": "dve",
-                "dve_num_heads": NUM_HEADS,
-                "dve_cc_schedule": "always",
+                **config_keys(dve_options("sparse_dve", game="coinrun")),
                 "evaluation_interval": 10,
                 "evaluation_duration": 10,
                 "evaluation_duration_unit": "episodes",
@@ -241,7 +227,7 @@ SEARCH_HEADER = """\
 def all_files() -> dict[str, str]:
     files = {}
     for game in PAPER_GAMES:
-        for kind in ("ppo", "dve", "sparse_dve"):
+        for kind in VARIANT_SLUGS:
             title, experiment = variant(game, kind)
             name = f"{game}_{kind}.yaml"
             files[name] = HEADER.format(title=title, file=name) + _dump(experiment)

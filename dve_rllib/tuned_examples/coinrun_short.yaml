@@ -38,6 +38,8 @@ coinrun-short:
       max_seq_len: 32
     dve_value_head: dve
     dve_num_heads: 3
+    dve_k1: 0.1
+    dve_k2: 1.0
     dve_cc_schedule: always
     evaluation_interval: 10
     evaluation_duration: 10

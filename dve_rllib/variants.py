@@ -1,0 +1,117 @@
+"""The paper's variants and constants: one table, read by every part that needs them.
+
+The tuned-example generator, the testbed study, ``rllib results`` (which
+reads the variant back from a run's config) and the tests all take the PPO /
+DVE / Sparse DVE variants, the game classes and the paper's numbers from
+here. Plain Python: importing this module imports neither Ray nor torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+# Game classes (paper sec. 6): class 1 applies L_CC from the start, class 2
+# only after a DVE pre-training phase (its explored state space saturates late).
+CLASS_1_GAMES = ("coinrun", "caveflyer", "climber", "jumper")
+CLASS_2_GAMES = ("plunder", "dodgeball", "fruitbot", "starpilot")
+PAPER_GAMES = CLASS_1_GAMES + CLASS_2_GAMES
+
+#: 4 workers x 50M env steps each.
+PAPER_TOTAL_ENV_STEPS = 200_000_000
+#: Class-2 pre-training, "50M timesteps (per worker)". Each worker trains 50M
+#: steps in all, so read per worker that phase would be the whole run and L_CC
+#: would never act; it is read as 50M env steps counted over all workers.
+CLASS_2_PRETRAIN_ENV_STEPS = 50_000_000
+#: N_b of the tuned examples (the paper: 2-5 for ProcGen; choose per game with AIC).
+PAPER_NUM_HEADS = 3
+PAPER_K1 = 0.1
+PAPER_K2 = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One column of Table 1: its slug (file names, JSON), label and ``.dve()`` options."""
+
+    slug: str
+    label: str
+    description: str
+    uses_dve_head: bool
+    uses_cc_loss: bool
+
+
+VARIANTS: dict[str, Variant] = {
+    v.slug: v
+    for v in (
+        Variant("ppo", "PPO", "IMPALA CNN-LSTM PPO baseline (scalar critic)", False, False),
+        Variant("dve", "DVE", "DVE critic without L_CC", True, False),
+        Variant("sparse_dve", "Sparse DVE", "DVE critic + L_CC", True, True),
+    )
+}
+VARIANT_SLUGS = tuple(VARIANTS)
+VARIANT_LABELS = tuple(v.label for v in VARIANTS.values())
+
+
+def game_class(game: str) -> int | None:
+    """1 or 2 for the paper's game classes, None for the other ProcGen games."""
+    return 1 if game in CLASS_1_GAMES else 2 if game in CLASS_2_GAMES else None
+
+
+def class_cc_schedule(game: str | None) -> dict[str, Any]:
+    """The L_CC schedule of Sparse DVE for a game, as ``.dve()`` options.
+
+    Class 2 waits for the DVE pre-training phase; class 1, and any game
+    outside the paper's 8 (including ``None``: no game), start at once.
+    """
+    if game is not None and game_class(game) == 2:
+        return {"cc_schedule": "after", "cc_after_env_steps": CLASS_2_PRETRAIN_ENV_STEPS}
+    return {"cc_schedule": "always"}
+
+
+def dve_options(
+    variant: str,
+    *,
+    game: str | None = None,
+    num_heads: int = PAPER_NUM_HEADS,
+    cc_schedule: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The ``DVEPPOConfig.dve(...)`` keyword arguments of a variant.
+
+    ``cc_schedule`` (``.dve()`` schedule options) replaces the game's class
+    schedule for Sparse DVE, e.g. ``{"cc_schedule": "after",
+    "cc_after_env_steps": 20_000}``.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; allowed: {list(VARIANTS)}")
+    spec = VARIANTS[variant]
+    if not spec.uses_dve_head:
+        return {"value_head": "scalar", "cc_schedule": "off"}
+    options: dict[str, Any] = {"value_head": "dve", "num_heads": num_heads}
+    if not spec.uses_cc_loss:
+        return options | {"cc_schedule": "off"}
+    schedule = dict(cc_schedule) if cc_schedule is not None else class_cc_schedule(game)
+    return options | {"k1": PAPER_K1, "k2": PAPER_K2} | schedule
+
+
+def config_keys(options: Mapping[str, Any]) -> dict[str, Any]:
+    """``.dve()`` options as the flat config keys of a YAML file or ``params.json`` (``dve_*``)."""
+    return {f"dve_{key}": value for key, value in options.items()}
+
+
+def variant_of(config: Mapping[str, Any]) -> str | None:
+    """The variant slug of a flat DVEPPO config (``params.json``), or None if it is none.
+
+    The inverse of :func:`dve_options` on the keys that tell the variants
+    apart: a scalar head is PPO; a DVE head is DVE with L_CC off and Sparse
+    DVE with a schedule that switches L_CC on.
+    """
+    head = config.get("dve_value_head")
+    schedule = config.get("dve_cc_schedule", "off")
+    if head == "scalar":
+        return "ppo"
+    if head == "dve" and schedule == "off":
+        return "dve"
+    if head == "dve" and schedule in ("always", "after", "plateau"):
+        return "sparse_dve"
+    return None
