@@ -12,7 +12,7 @@ iterations (the first iterations are warm-up):
 - ``scalar_bf16``: ``scalar`` with the CNN under bfloat16 autocast (opt-in
   ``model_config["cnn_compute_dtype"]``).
 
-Setting (DESIGN.md / issue targets): coinrun easy, train batch 2048,
+Setting: coinrun easy, train batch 2048,
 minibatch 512, 1 epoch, 2 env runners x 16 envs, max_seq_len 32.
 
     python benchmarks/throughput.py                 # all three, JSON to benchmarks/out/
@@ -47,8 +47,10 @@ def build_config(variant: str, args: argparse.Namespace):
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    import dve_rllib  # noqa: F401  (registers "procgen")
+    import dve_rllib
     from dve_rllib import DVEPPOConfig
+
+    dve_rllib.register()  # "procgen" for the stock PPO variant too
 
     env_config = {"env_name": args.game, "distribution_mode": "easy", "num_levels": 500}
     if variant == "stock":

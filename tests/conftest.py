@@ -21,7 +21,14 @@ os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 
 @pytest.fixture(scope="session")
 def ray_cluster():
-    """A Ray head with 2 CPUs on 127.0.0.1, started for this session (a LocalHead)."""
+    """A Ray head with 2 CPUs on 127.0.0.1, started for this session (a LocalHead).
+
+    The project's envs and algorithms are registered with Tune first, as
+    the CLI and the benchmarks do.
+    """
+    import dve_rllib
+
+    dve_rllib.register()
     head = start_local_head(num_cpus=2)
     try:
         yield head

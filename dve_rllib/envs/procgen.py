@@ -38,6 +38,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
+from dve_rllib.checks import is_int
+
 PROCGEN_GAMES: tuple[str, ...] = (
     "bigfish",
     "bossfight",
@@ -61,7 +63,7 @@ PROCGEN_GAMES: tuple[str, ...] = (
 # From each game's constructor in procgen's C++ source (default 1000 in
 # Game::Game) and read back from the serialized state of the installed binary
 # for every game and distribution mode (tests/envs/test_procgen.py re-checks
-# it); see docs_fragments/procgen_env.md for the evidence per game.
+# it); docs/procgen_env.md gives the evidence per game.
 PROCGEN_TIME_LIMITS: Mapping[str, int] = MappingProxyType(
     {
         "bigfish": 6000,
@@ -165,13 +167,9 @@ class _Settings:
     num_envs: int | None
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
 def _check_int(config: Mapping[str, Any], key: str, default: int, low: int) -> int:
     value = config.get(key, default)
-    if not _is_int(value) or not low <= value <= _INT32_MAX:
+    if not is_int(value) or not low <= value <= _INT32_MAX:
         raise ValueError(
             f"ProcGen env_config[{key!r}] must be an integer in [{low}, {_INT32_MAX}], got {value!r}"
         )

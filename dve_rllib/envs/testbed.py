@@ -77,6 +77,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dve_rllib.checks import is_int
+
 DEFAULT_TESTBED_CONFIG: Mapping[str, int] = {
     "num_scenes": 4,
     "length": 5,
@@ -151,10 +153,6 @@ class TestbedSpec:
         return np.where(np.asarray(next_cell) == self.goals[scene], self.payoffs[scene], 0.0)
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
-
-
 def resolve_testbed_config(config: Mapping[str, Any] | None) -> TestbedSpec:
     """The defaults merged with ``config``.
 
@@ -170,7 +168,7 @@ def resolve_testbed_config(config: Mapping[str, Any] | None) -> TestbedSpec:
     cfg = {**DEFAULT_TESTBED_CONFIG, **config}
 
     def check(key: str, ok: Callable[[int], bool], allowed: str) -> None:
-        if not (_is_int(cfg[key]) and ok(cfg[key])):
+        if not (is_int(cfg[key]) and ok(cfg[key])):
             raise ValueError(f"testbed config {key!r} = {cfg[key]!r}; allowed: {allowed}")
 
     check("length", lambda n: n >= 3 and n % 2 == 1, "odd integers >= 3 (the start is the middle)")
@@ -224,7 +222,7 @@ class MultiSceneTestbed(gym.Env):
         scene = (options or {}).get("scene")
         if scene is None:
             scene = int(self.np_random.integers(self.testbed.num_scenes))
-        elif not (_is_int(scene) and 0 <= scene < self.testbed.num_scenes):
+        elif not (is_int(scene) and 0 <= scene < self.testbed.num_scenes):
             raise ValueError(
                 f"reset option 'scene' = {scene!r}; allowed: integers in "
                 f"[0, {self.testbed.num_scenes - 1}]"

@@ -22,7 +22,7 @@ layer only, so keeping the critic's input makes N_b = 1 exactly the baseline
 critic and PPO-vs-DVE comparisons isolate the head. ``"cnn"`` is the literal
 reading of mu_i(s_t) as a function of the current frame alone.
 
-Three measured costs shape the forward pass (see DESIGN.md): ``compute_values``
+Three measured costs shape the forward pass (README, "The model"): ``compute_values``
 without embeddings (RLlib's GAE connector calls it on the whole batch) runs
 under ``torch.no_grad``; the CNN runs only on the valid steps of a zero-padded
 [B, T] batch (``Columns.SEQ_LENS``), not on the padding; and frames travel as
@@ -46,7 +46,6 @@ from torch import nn
 from dve_rllib.models.columns import DVEColumns
 from dve_rllib.models.encoders import COMPUTE_DTYPES, ImpalaCNN, MLPEncoder
 from dve_rllib.models.value_heads import DVEValueHead
-
 
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "encoder": "auto",

@@ -1,0 +1,63 @@
+"""The table of variants: .dve() options, class schedules and the inverse mapping."""
+
+import pytest
+
+from dve_rllib import variants
+from dve_rllib.algorithms.cc_schedule import SCHEDULES
+
+
+def test_games_split_into_the_papers_two_classes():
+    assert len(variants.PAPER_GAMES) == 8
+    assert set(variants.CLASS_1_GAMES).isdisjoint(variants.CLASS_2_GAMES)
+    assert [variants.game_class(g) for g in ("coinrun", "plunder", "bigfish")] == [1, 2, None]
+
+
+def test_options_of_each_variant():
+    assert variants.dve_options("ppo") == {"value_head": "scalar", "cc_schedule": "off"}
+    assert variants.dve_options("dve", num_heads=4) == {
+        "value_head": "dve",
+        "num_heads": 4,
+        "cc_schedule": "off",
+    }
+    class_1 = variants.dve_options("sparse_dve", game="coinrun")
+    class_2 = variants.dve_options("sparse_dve", game="plunder")
+    assert class_1 == {
+        "value_head": "dve",
+        "num_heads": 3,
+        "k1": 0.1,
+        "k2": 1.0,
+        "cc_schedule": "always",
+    }
+    assert class_2["cc_schedule"] == "after"
+    assert class_2["cc_after_env_steps"] == 50_000_000
+    custom = variants.dve_options("sparse_dve", cc_schedule={"cc_schedule": "plateau"})
+    assert custom["cc_schedule"] == "plateau"
+    with pytest.raises(ValueError, match="unknown variant 'sparse'"):
+        variants.dve_options("sparse")
+
+
+@pytest.mark.parametrize("game", ["coinrun", "plunder", None])
+@pytest.mark.parametrize("slug", variants.VARIANT_SLUGS)
+def test_variant_of_inverts_the_options(slug, game):
+    flat = variants.config_keys(variants.dve_options(slug, game=game))
+    assert variants.variant_of(flat) == slug
+
+
+def test_variant_of_knows_every_schedule_that_switches_cc_on():
+    on = [s for s in SCHEDULES if s != "off"]
+    for schedule in on:
+        assert (
+            variants.variant_of({"dve_value_head": "dve", "dve_cc_schedule": schedule})
+            == "sparse_dve"
+        )
+    assert variants.variant_of({"dve_value_head": "dve", "dve_cc_schedule": "sometimes"}) is None
+    assert variants.variant_of({"lr": 1e-3}) is None
+
+
+def test_options_are_accepted_by_the_config_builder():
+    from dve_rllib import DVEPPOConfig
+
+    for slug in variants.VARIANT_SLUGS:
+        for game in (None, "plunder"):
+            config = DVEPPOConfig().dve(**variants.dve_options(slug, game=game))
+            assert variants.variant_of({k: v for k, v in config.to_dict().items()}) == slug
