@@ -6,6 +6,14 @@ configuration. Its default RLModule is :class:`ActorCriticRLModule` (IMPALA
 CNN-LSTM for frames, MLP-LSTM for vectors) and its learner is
 :class:`DVEPPOTorchLearner`.
 
+PPO as the paper's baseline runs it (Cobbe et al. 2019, OpenAI baselines'
+ppo2), where RLlib's PPO differs: ``.training(value_clipping="ppo2",
+advantage_normalization="minibatch", adam_epsilon=1e-5,
+reward_normalization=True, reward_clip=10.0)`` (the first three are the
+defaults; reward normalisation is off by default, on in the ProcGen tuned
+examples). ``value_clipping="rllib"`` and ``advantage_normalization="batch"``
+give exactly RLlib's PPO loss.
+
 Three variants, as in the paper:
 
 - PPO baseline: ``.dve(value_head="scalar")`` (N_b = 1, L_CC off): the loss is
@@ -32,7 +40,9 @@ from ray.rllib.utils.metrics import (
 )
 
 from dve_rllib.algorithms.cc_schedule import SCHEDULES, CCSchedule, PlateauRule
+from dve_rllib.checks import is_int, is_number
 from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
+from dve_rllib.ppo_losses import ADVANTAGE_NORMALIZATION, VALUE_CLIPPING
 
 VALUE_HEADS = ("scalar", "dve")
 MU_INPUTS = ("lstm", "cnn")
@@ -68,11 +78,55 @@ class DVEPPOConfig(PPOConfig):
         self.dve_k2 = 1.0
         self.dve_cc_schedule = "off"
         self.dve_cc_after_env_steps = 0
+        # ppo2's loss and optimizer details (see `training`).
+        self.value_clipping = "ppo2"
+        self.advantage_normalization = "minibatch"
+        self.adam_epsilon = 1e-5
+        self.reward_normalization = False
+        self.reward_clip = 10.0
         defaults = PlateauRule()
         self.dve_plateau_window_env_steps = defaults.window_env_steps
         self.dve_plateau_min_growth = defaults.min_growth
         self.dve_plateau_patience = defaults.patience
         self.dve_plateau_min_env_steps = defaults.min_env_steps
+
+    @override(PPOConfig)
+    def training(
+        self,
+        *,
+        value_clipping: str | None = NotProvided,
+        advantage_normalization: str | None = NotProvided,
+        adam_epsilon: float | None = NotProvided,
+        reward_normalization: bool | None = NotProvided,
+        reward_clip: float | None = NotProvided,
+        **kwargs,
+    ) -> DVEPPOConfig:
+        """PPOConfig.training plus the ppo2 details where RLlib's PPO differs.
+
+        Args:
+            value_clipping: "ppo2" (default): max((V - R)^2, (V_clip - R)^2) with
+                V_clip = V_old + clip(V - V_old, -clip_param, clip_param) and V_old
+                the rollout's value; "rllib": RLlib's clamp((V - R)^2, 0,
+                vf_clip_param); "none": (V - R)^2.
+            advantage_normalization: "minibatch" (default, ppo2) or "batch" (RLlib).
+            adam_epsilon: Adam's epsilon (ppo2: 1e-5; torch's default 1e-8).
+            reward_normalization: baselines' VecNormalize reward scaling (running
+                std of each env's discounted return, gamma of this config); the
+                reported returns stay raw.
+            reward_clip: normalised rewards are clipped to [-reward_clip, reward_clip].
+        """
+        super().training(**kwargs)
+        options = {
+            "value_clipping": value_clipping,
+            "advantage_normalization": advantage_normalization,
+            "adam_epsilon": adam_epsilon,
+            "reward_normalization": reward_normalization,
+            "reward_clip": reward_clip,
+        }
+        for name, value in options.items():
+            if value is not NotProvided:
+                setattr(self, name, value)
+        return self
 
     def dve(
         self,
@@ -115,7 +169,40 @@ class DVEPPOConfig(PPOConfig):
     @override(PPOConfig)
     def validate(self) -> None:
         super().validate()
+        self.validate_ppo2()
         self.validate_dve()
+
+    def validate_ppo2(self) -> None:
+        """Raises ValueError naming the first bad ppo2 option."""
+        if self.value_clipping not in VALUE_CLIPPING:
+            raise ValueError(
+                f"value_clipping = {self.value_clipping!r}; allowed: {list(VALUE_CLIPPING)}"
+            )
+        if self.advantage_normalization not in ADVANTAGE_NORMALIZATION:
+            raise ValueError(
+                f"advantage_normalization = {self.advantage_normalization!r}; allowed: "
+                f"{list(ADVANTAGE_NORMALIZATION)}"
+            )
+        for name in ("adam_epsilon", "reward_clip"):
+            value = getattr(self, name)
+            if not _is_finite_number(value) or value <= 0:
+                raise ValueError(f"{name} = {value!r}; must be a finite number > 0")
+        if not isinstance(self.reward_normalization, bool):
+            raise ValueError(
+                f"reward_normalization = {self.reward_normalization!r}; must be true or false"
+            )
+
+    @override(PPOConfig)
+    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
+        pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
+        if self.reward_normalization:
+            from dve_rllib.connectors import NormalizeRewards
+
+            # First in the pipeline: RLlib's ConnectorPipelineV2.merge_states pairs
+            # the i-th stateful piece's states with the i-th piece of the pipeline,
+            # which is only right when the stateful pieces come first.
+            pipeline.prepend(NormalizeRewards(gamma=self.gamma, clip=self.reward_clip))
+        return pipeline
 
     def validate_dve(self) -> None:
         """Raises ValueError naming the first bad DVE option."""
@@ -123,7 +210,7 @@ class DVEPPOConfig(PPOConfig):
             raise ValueError(
                 f"dve_value_head = {self.dve_value_head!r}; allowed: {list(VALUE_HEADS)}"
             )
-        if not _is_int(self.dve_num_heads) or self.dve_num_heads < 1:
+        if not is_int(self.dve_num_heads) or self.dve_num_heads < 1:
             raise ValueError(
                 f"dve_num_heads (N_b) = {self.dve_num_heads!r}; must be an integer >= 1"
             )
@@ -131,13 +218,13 @@ class DVEPPOConfig(PPOConfig):
             raise ValueError(f"dve_mu_input = {self.dve_mu_input!r}; allowed: {list(MU_INPUTS)}")
         for name in ("dve_k1", "dve_k2"):
             value = getattr(self, name)
-            if not _is_number(value) or value < 0:
+            if not _is_finite_number(value) or value < 0:
                 raise ValueError(f"{name} = {value!r}; must be a finite number >= 0")
         if self.dve_cc_schedule not in SCHEDULES:
             raise ValueError(
                 f"dve_cc_schedule = {self.dve_cc_schedule!r}; allowed: {list(SCHEDULES)}"
             )
-        if not _is_int(self.dve_cc_after_env_steps) or self.dve_cc_after_env_steps < 0:
+        if not is_int(self.dve_cc_after_env_steps) or self.dve_cc_after_env_steps < 0:
             raise ValueError(
                 f"dve_cc_after_env_steps = {self.dve_cc_after_env_steps!r}; must be an integer >= 0"
             )
@@ -268,12 +355,8 @@ def _navigation_efficiencies(result: dict) -> dict[str, float]:
     return out
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+def _is_finite_number(value: Any) -> bool:
+    return is_number(value) and math.isfinite(value)
 
 
 def _or_minus_one(value: int | None) -> int:

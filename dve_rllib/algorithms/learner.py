@@ -1,15 +1,24 @@
-"""The DVE PPO learner: RLlib's PPO loss + the confusion-contribution loss L_CC."""
+"""The DVE PPO learner: the paper's PPO loss (ppo2's details) + the confusion-contribution loss L_CC."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import torch
+from ray.rllib.algorithms.ppo.ppo import (
+    LEARNER_RESULTS_KL_KEY,
+    LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY,
+    LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY,
+)
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.learner import ENTROPY_KEY, POLICY_LOSS_KEY, VF_LOSS_KEY
+from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.utils.annotations import override
+from ray.rllib.utils.torch_utils import explained_variance
 from ray.rllib.utils.typing import ModuleID, TensorType
 
+from dve_rllib.connectors import GAEWithValuePredictions, UseNormalizedRewards
 from dve_rllib.losses import (
     confusion,
     confusion_contribution_loss,
@@ -17,6 +26,7 @@ from dve_rllib.losses import (
     head_usage,
 )
 from dve_rllib.models.columns import DVEColumns
+from dve_rllib.ppo_losses import clipped_surrogate, normalize_advantages, value_loss
 
 # Learner-result keys (per module), shown in TensorBoard under learners/<module>/.
 DVE_CONFUSION = "dve_confusion"
@@ -28,12 +38,22 @@ DVE_HEAD_USAGE = "dve_head_usage_{}"
 
 
 class DVEPPOTorchLearner(PPOTorchLearner):
-    """PPO torch learner that adds k1 * E[log delta] + k2 * E[log sum rho^2] when on.
+    """PPO torch learner with ppo2's loss details, adding L_CC when it is on.
 
-    Whether L_CC is on is decided by the algorithm (``DVEPPO``), which owns the
-    schedule and its checkpointed state, and pushed here with
-    :meth:`set_cc_state` before updates; ``always`` is on from the build.
-    The confusion/contribution metrics are logged whether L_CC is on or not.
+    The PPO loss is RLlib's, term by term, with two options of the config:
+    ``value_clipping`` ("ppo2", "rllib", "none") and
+    ``advantage_normalization`` ("minibatch", "batch"); with "rllib" and
+    "batch" it equals RLlib's ``PPOTorchLearner`` loss exactly (tested). The
+    connector pipeline keeps V_old for ppo2's value clipping
+    (:class:`GAEWithValuePredictions` in place of RLlib's GAE piece) and, with
+    ``reward_normalization``, trains on the env runners' normalised rewards
+    (:class:`UseNormalizedRewards`). Adam's epsilon is ``adam_epsilon``.
+
+    L_CC: k1 * E[log delta] + k2 * E[log sum rho^2]. Whether it is on is
+    decided by the algorithm (``DVEPPO``), which owns the schedule and its
+    checkpointed state, and pushed here with :meth:`set_cc_state` before
+    updates; ``always`` is on from the build. The confusion/contribution
+    metrics are logged whether L_CC is on or not.
     """
 
     @override(PPOTorchLearner)
@@ -41,6 +61,28 @@ class DVEPPOTorchLearner(PPOTorchLearner):
         super().build()
         self._cc_active = self.config.dve_cc_schedule == "always"
         self._cc_switch_env_step = 0 if self._cc_active else -1
+        if (
+            self._learner_connector is not None
+            and self.config.add_default_connectors_to_learner_pipeline
+        ):
+            self._learner_connector.remove("GeneralAdvantageEstimation")
+            self._learner_connector.append(
+                GAEWithValuePredictions(gamma=self.config.gamma, lambda_=self.config.lambda_)
+            )
+            if self.config.reward_normalization:
+                # Before PPO's AddOneTsToEpisodesAndTruncate, on the chunks as sampled.
+                self._learner_connector.prepend(UseNormalizedRewards())
+
+    @override(TorchLearner)
+    def configure_optimizers_for_module(self, module_id: ModuleID, config: Any = None) -> None:
+        # TorchLearner's default with Adam's epsilon made a setting (ppo2: 1e-5).
+        params = self.get_parameters(self._module[module_id])
+        self.register_optimizer(
+            module_id=module_id,
+            optimizer=torch.optim.Adam(params, eps=config.adam_epsilon),
+            params=params,
+            lr_or_lr_schedule=config.lr,
+        )
 
     def set_cc_state(self, active: bool, switch_env_step: int | None) -> None:
         self._cc_active = bool(active)
@@ -58,9 +100,7 @@ class DVEPPOTorchLearner(PPOTorchLearner):
         batch: dict[str, Any],
         fwd_out: dict[str, TensorType],
     ) -> TensorType:
-        total_loss = super().compute_loss_for_module(
-            module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
-        )
+        total_loss = self._ppo_loss(module_id, config, batch, fwd_out)
         alpha = fwd_out.get(DVEColumns.ALPHA)
         if alpha is None:  # a module without a DVE head: plain PPO
             return total_loss
@@ -92,4 +132,77 @@ class DVEPPOTorchLearner(PPOTorchLearner):
             for head, share in enumerate(head_usage(alpha, mask)):
                 metrics[DVE_HEAD_USAGE.format(head)] = share
         self.metrics.log_dict(metrics, key=module_id, window=1)
+        return total_loss
+
+    def _ppo_loss(
+        self, module_id: ModuleID, config: Any, batch: dict[str, Any], fwd_out: dict[str, Any]
+    ) -> TensorType:
+        """RLlib's PPO loss, with the value loss and advantage normalisation of the config."""
+        module = self.module[module_id].unwrapped()
+        mask = batch.get(Columns.LOSS_MASK)
+        if mask is not None:
+            mask = mask.bool()
+            num_valid = mask.sum()
+
+            def masked_mean(data: torch.Tensor) -> torch.Tensor:
+                return data[mask].sum() / num_valid
+        else:
+            masked_mean = torch.mean
+
+        curr_dist = module.get_train_action_dist_cls().from_logits(
+            fwd_out[Columns.ACTION_DIST_INPUTS]
+        )
+        logp_ratio = torch.exp(curr_dist.logp(batch[Columns.ACTIONS]) - batch[Columns.ACTION_LOGP])
+        advantages = batch[Columns.ADVANTAGES]
+        if config.advantage_normalization == "minibatch":
+            advantages = normalize_advantages(advantages, mask)
+        surrogate = clipped_surrogate(advantages, logp_ratio, config.clip_param)
+
+        if config.use_kl_loss:
+            prev_dist = module.get_exploration_action_dist_cls().from_logits(
+                batch[Columns.ACTION_DIST_INPUTS]
+            )
+            mean_kl = masked_mean(prev_dist.kl(curr_dist))
+        else:
+            mean_kl = torch.tensor(0.0, device=logp_ratio.device)
+
+        entropy = curr_dist.entropy()
+        if config.use_critic:
+            values = module.compute_values(batch, embeddings=fwd_out.get(Columns.EMBEDDINGS))
+            targets = batch[Columns.VALUE_TARGETS]
+            clip = config.clip_param if config.value_clipping == "ppo2" else config.vf_clip_param
+            vf_loss = value_loss(
+                values,
+                targets,
+                mode=config.value_clipping,
+                clip=clip,
+                old_values=batch.get(Columns.VF_PREDS),
+            )
+            vf_unclipped = (values - targets).square()
+        else:
+            values = vf_loss = vf_unclipped = torch.tensor(0.0, device=logp_ratio.device)
+
+        entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
+        total_loss = masked_mean(
+            -surrogate + config.vf_loss_coeff * vf_loss - entropy_coeff * entropy
+        )
+        if config.use_kl_loss:
+            total_loss = total_loss + self.curr_kl_coeffs_per_module[module_id] * mean_kl
+
+        self.metrics.log_dict(
+            {
+                POLICY_LOSS_KEY: -masked_mean(surrogate),
+                VF_LOSS_KEY: masked_mean(vf_loss) if config.use_critic else vf_loss,
+                LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY: (
+                    masked_mean(vf_unclipped) if config.use_critic else vf_unclipped
+                ),
+                LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY: explained_variance(
+                    batch[Columns.VALUE_TARGETS], values
+                ),
+                ENTROPY_KEY: masked_mean(entropy),
+                LEARNER_RESULTS_KL_KEY: mean_kl,
+            },
+            key=module_id,
+            window=1,
+        )
         return total_loss

@@ -27,7 +27,7 @@ def test_defaults_use_the_project_module_and_learner():
     assert isinstance(DVEPPO.get_default_config(), DVEPPOConfig)
 
 
-def test_dveppo_is_registered_with_tune_on_import():
+def test_dveppo_is_registered_with_tune_when_the_algorithms_are_imported():
     from ray.tune.registry import get_trainable_cls
 
     assert get_trainable_cls("DVEPPO") is DVEPPO
@@ -65,3 +65,46 @@ def test_dve_keys_in_model_config_are_refused():
 
 def test_valid_config_passes_validation():
     DVEPPOConfig().environment("CartPole-v1").dve(num_heads=1, cc_schedule="off").validate()
+
+
+def test_ppo2_options_default_to_ppo2_and_reward_normalisation_off():
+    config = DVEPPOConfig()
+    assert config.value_clipping == "ppo2"
+    assert config.advantage_normalization == "minibatch"
+    assert config.adam_epsilon == 1e-5
+    assert config.reward_normalization is False and config.reward_clip == 10.0
+    config.training(value_clipping="rllib", reward_normalization=True, lr=1e-3)
+    assert (config.value_clipping, config.reward_normalization, config.lr) == ("rllib", True, 1e-3)
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (
+            {"value_clipping": "huber"},
+            r"value_clipping = 'huber'; allowed: \['ppo2', 'rllib', 'none'\]",
+        ),
+        ({"advantage_normalization": "none"}, "advantage_normalization = 'none'"),
+        ({"adam_epsilon": 0.0}, "adam_epsilon = 0.0; must be a finite number > 0"),
+        ({"reward_clip": -1.0}, "reward_clip"),
+        ({"reward_normalization": "yes"}, "reward_normalization = 'yes'; must be true or false"),
+    ],
+)
+def test_invalid_ppo2_options_raise_value_error_naming_the_option(options, message):
+    config = DVEPPOConfig().environment("CartPole-v1").training(**options)
+    with pytest.raises(ValueError, match=message):
+        config.validate()
+
+
+def test_reward_normalisation_puts_its_piece_first_in_the_env_runner_pipeline():
+    import gymnasium as gym
+
+    env = gym.make("CartPole-v1")
+    config = DVEPPOConfig().environment("CartPole-v1").training(gamma=0.97)
+    assert "NormalizeRewards" not in [
+        type(c).__name__ for c in config.build_env_to_module_connector(env=env)
+    ]
+    config.training(reward_normalization=True, reward_clip=5.0)
+    first = config.build_env_to_module_connector(env=env).connectors[0]
+    assert type(first).__name__ == "NormalizeRewards"
+    assert (first.gamma, first.clip) == (0.97, 5.0)

@@ -66,12 +66,37 @@ def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
     assert not any(name.startswith("_value_head.alpha") for name in after)
 
 
+def _reward_normalization_stats(algo, remote=False):
+    """The NormalizeRewards statistics of the local env runner, or of each remote one."""
+    from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
+
+    def stats(runner):
+        state = runner.get_state(components=COMPONENT_ENV_TO_MODULE_CONNECTOR)
+        return state[COMPONENT_ENV_TO_MODULE_CONNECTOR]["NormalizeRewards"]["stats"]
+
+    if remote:
+        return algo.env_runner_group.foreach_env_runner(stats, local_env_runner=False)
+    return stats(algo.env_runner_group.local_env_runner)
+
+
 def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session, tmp_path):
-    config = tiny_config(value_head="dve", num_heads=3, cc_schedule="after", cc_after_env_steps=200)
+    # Reward normalisation on, with its statistics merged from 2 env runners.
+    config = tiny_config(
+        value_head="dve", num_heads=3, cc_schedule="after", cc_after_env_steps=200
+    ).training(reward_normalization=True)
     algo = config.build_algo()
     try:
         first = algo.train()
         second = algo.train()
+        # Every env step of both env runners counted exactly once in the merged statistics.
+        stats = _reward_normalization_stats(algo)
+        sampled = second["env_runners"]["num_env_steps_sampled_lifetime"]
+        assert stats["count"] == pytest.approx(sampled + 1e-4)
+        assert _reward_normalization_stats(algo, remote=True) == [stats, stats]
+        # The reported returns are the game's raw ones (CoinRun pays 0 or 10).
+        for result in (first, second):
+            if "episode_return_max" in result["env_runners"]:
+                assert result["env_runners"]["episode_return_max"] in (0.0, 10.0)
         learner = second["learners"]["default_policy"]
         assert first["dve"]["cc_active"] == 0.0  # 128 < 200 env steps
         assert second["dve"]["cc_active"] == 1.0  # switched after the 2nd iteration
@@ -91,6 +116,9 @@ def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session
     try:
         assert restored.train()["learners"]["default_policy"]["dve_cc_active"] == 0.0
         restored.load_checkpoint(checkpoint)
+        # The reward statistics come back with the checkpoint, on every env runner.
+        assert _reward_normalization_stats(restored) == stats
+        assert _reward_normalization_stats(restored, remote=True) == [stats, stats]
         cc_state = [
             call.get()
             for call in restored.learner_group.foreach_learner(lambda lrn: lrn.get_cc_state())
