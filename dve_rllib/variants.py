@@ -30,6 +30,32 @@ PAPER_K1 = 0.1
 PAPER_K2 = 1.0
 
 
+#: Cobbe et al. (2019)'s PPO, as train-procgen runs OpenAI baselines' ppo2, in
+#: DVEPPOConfig keys. The paper trains all three variants with it.
+PAPER_PPO: dict[str, Any] = {
+    "lr": 5.0e-4,  # constant: ppo2 turns a float learning rate into a constant schedule
+    "gamma": 0.999,
+    "lambda": 0.95,
+    "entropy_coeff": 0.01,
+    "clip_param": 0.2,
+    "num_epochs": 3,
+    "grad_clip": 0.5,
+    "grad_clip_by": "global_norm",
+    # ppo2's value loss is 0.5 * mean(max(...)) weighted by vf_coef 0.5.
+    "vf_loss_coeff": 0.25,
+    "use_kl_loss": False,  # ppo2 has no KL penalty; RLlib's PPO adds one by default
+    "value_clipping": "ppo2",
+    "advantage_normalization": "minibatch",
+    "adam_epsilon": 1.0e-5,
+    "reward_normalization": True,
+    "reward_clip": 10.0,
+}
+#: ppo2's nminibatches: each epoch splits the train batch into 8 minibatches.
+PAPER_MINIBATCHES = 8
+#: Envs x steps per update of each of the paper's 4 workers.
+PAPER_ENVS_PER_WORKER, PAPER_ROLLOUT_STEPS = 64, 256
+
+
 @dataclasses.dataclass(frozen=True)
 class Variant:
     """One column of Table 1: its slug (file names, JSON), label and ``.dve()`` options."""

@@ -46,6 +46,11 @@ def test_paper_settings_and_class_schedules(game):
         assert config["env_config"]["num_levels"] == 500
         assert config["evaluation_config"]["env_config"]["level_split"] == "test"
         assert config["gamma"] == 0.999 and config["lambda"] == 0.95 and config["lr"] == 5e-4
+        # ppo2's details, not RLlib's PPO defaults.
+        assert config["value_clipping"] == "ppo2" and config["reward_normalization"] is True
+        assert config["use_kl_loss"] is False and config["adam_epsilon"] == 1e-5
+        assert config["advantage_normalization"] == "minibatch"
+        assert "vf_clip_param" not in config  # RLlib's clamp, unused with ppo2 clipping
     assert ppo["dve_value_head"] == "scalar" and ppo["dve_cc_schedule"] == "off"
     assert dve["dve_value_head"] == "dve" and dve["dve_cc_schedule"] == "off"
     assert (sparse["dve_k1"], sparse["dve_k2"]) == (0.1, 1.0)

@@ -36,16 +36,21 @@ coinrun-sparse-dve-k1k2:
     rollout_fragment_length: 256
     train_batch_size_per_learner: 16384
     minibatch_size: 2048
-    num_epochs: 3
     lr: 0.0005
     gamma: 0.999
     lambda: 0.95
     entropy_coeff: 0.01
     clip_param: 0.2
-    vf_loss_coeff: 0.5
-    vf_clip_param: 10.0
+    num_epochs: 3
     grad_clip: 0.5
     grad_clip_by: global_norm
+    vf_loss_coeff: 0.25
+    use_kl_loss: false
+    value_clipping: ppo2
+    advantage_normalization: minibatch
+    adam_epsilon: 1.0e-05
+    reward_normalization: true
+    reward_clip: 10.0
     model_config:
       lstm_cell_size: 256
       max_seq_len: 32

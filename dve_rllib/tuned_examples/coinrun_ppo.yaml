@@ -12,9 +12,12 @@
 # --config '{"num_learners": 0, "num_env_runners": 1,
 # "num_envs_per_env_runner": 16, "train_batch_size_per_learner": 2048,
 # "minibatch_size": 512, "evaluation_num_env_runners": 0}'.
-# Deviations from Cobbe et al. that RLlib imposes: vf_clip_param clips the
-# squared value error (RLlib), not the value change (PPO2); rewards are not
-# normalised.
+# PPO as Cobbe et al. run OpenAI baselines' ppo2, where RLlib's PPO differs:
+# rewards scaled by the running std of the discounted return (VecNormalize,
+# clipped to +-10; reported returns stay raw), ppo2's clipping of the value
+# change (value_clipping: ppo2, with clip_param), advantages standardised per
+# minibatch, Adam epsilon 1e-5, no KL penalty, vf_loss_coeff 0.25 (ppo2's
+# 0.5 * vf_coef 0.5). The README's ppo2 table lists every detail.
 coinrun-ppo:
   env: procgen
   run: DVEPPO
@@ -38,16 +41,21 @@ coinrun-ppo:
     rollout_fragment_length: 256
     train_batch_size_per_learner: 16384
     minibatch_size: 2048
-    num_epochs: 3
     lr: 0.0005
     gamma: 0.999
     lambda: 0.95
     entropy_coeff: 0.01
     clip_param: 0.2
-    vf_loss_coeff: 0.5
-    vf_clip_param: 10.0
+    num_epochs: 3
     grad_clip: 0.5
     grad_clip_by: global_norm
+    vf_loss_coeff: 0.25
+    use_kl_loss: false
+    value_clipping: ppo2
+    advantage_normalization: minibatch
+    adam_epsilon: 1.0e-05
+    reward_normalization: true
+    reward_clip: 10.0
     model_config:
       lstm_cell_size: 256
       max_seq_len: 32

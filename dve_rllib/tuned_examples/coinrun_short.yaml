@@ -26,14 +26,21 @@ coinrun-short:
     rollout_fragment_length: 128
     train_batch_size_per_learner: 2048
     minibatch_size: 512
-    num_epochs: 1
     lr: 0.0005
     gamma: 0.999
     lambda: 0.95
     entropy_coeff: 0.01
-    vf_clip_param: 10.0
+    clip_param: 0.2
+    num_epochs: 1
     grad_clip: 0.5
     grad_clip_by: global_norm
+    vf_loss_coeff: 0.25
+    use_kl_loss: false
+    value_clipping: ppo2
+    advantage_normalization: minibatch
+    adam_epsilon: 1.0e-05
+    reward_normalization: true
+    reward_clip: 10.0
     model_config:
       max_seq_len: 32
     dve_value_head: dve

@@ -24,7 +24,11 @@ HERE = Path(__file__).resolve().parent
 # the tests).
 from dve_rllib.variants import (  # noqa: E402
     CLASS_2_PRETRAIN_ENV_STEPS,
+    PAPER_ENVS_PER_WORKER,
     PAPER_GAMES,
+    PAPER_MINIBATCHES,
+    PAPER_PPO,
+    PAPER_ROLLOUT_STEPS,
     PAPER_NUM_HEADS,
     PAPER_TOTAL_ENV_STEPS,
     VARIANT_SLUGS,
@@ -48,9 +52,12 @@ HEADER = """\
 # --config '{{"num_learners": 0, "num_env_runners": 1,
 # "num_envs_per_env_runner": 16, "train_batch_size_per_learner": 2048,
 # "minibatch_size": 512, "evaluation_num_env_runners": 0}}'.
-# Deviations from Cobbe et al. that RLlib imposes: vf_clip_param clips the
-# squared value error (RLlib), not the value change (PPO2); rewards are not
-# normalised.
+# PPO as Cobbe et al. run OpenAI baselines' ppo2, where RLlib's PPO differs:
+# rewards scaled by the running std of the discounted return (VecNormalize,
+# clipped to +-10; reported returns stay raw), ppo2's clipping of the value
+# change (value_clipping: ppo2, with clip_param), advantages standardised per
+# minibatch, Adam epsilon 1e-5, no KL penalty, vf_loss_coeff 0.25 (ppo2's
+# 0.5 * vf_coef 0.5). The README's ppo2 table lists every detail.
 """
 
 
@@ -67,20 +74,11 @@ def common_config(game: str) -> dict:
         "gym_env_vectorize_mode": "vector_entry_point",
         "num_learners": 4,
         "num_env_runners": 4,
-        "num_envs_per_env_runner": 64,
-        "rollout_fragment_length": 256,
-        "train_batch_size_per_learner": 64 * 256,
-        "minibatch_size": 64 * 256 // 8,
-        "num_epochs": 3,
-        "lr": 5.0e-4,
-        "gamma": 0.999,
-        "lambda": 0.95,
-        "entropy_coeff": 0.01,
-        "clip_param": 0.2,
-        "vf_loss_coeff": 0.5,
-        "vf_clip_param": 10.0,
-        "grad_clip": 0.5,
-        "grad_clip_by": "global_norm",
+        "num_envs_per_env_runner": PAPER_ENVS_PER_WORKER,
+        "rollout_fragment_length": PAPER_ROLLOUT_STEPS,
+        "train_batch_size_per_learner": PAPER_ENVS_PER_WORKER * PAPER_ROLLOUT_STEPS,
+        "minibatch_size": PAPER_ENVS_PER_WORKER * PAPER_ROLLOUT_STEPS // PAPER_MINIBATCHES,
+        **PAPER_PPO,
         "model_config": {"lstm_cell_size": 256, "max_seq_len": 32},
         # Unseen test levels: the block of levels after the 500 training ones.
         "evaluation_interval": 20,
@@ -147,14 +145,8 @@ def short_example() -> tuple[str, dict]:
                 "rollout_fragment_length": 128,
                 "train_batch_size_per_learner": 2048,
                 "minibatch_size": 512,
-                "num_epochs": 1,
-                "lr": 5.0e-4,
-                "gamma": 0.999,
-                "lambda": 0.95,
-                "entropy_coeff": 0.01,
-                "vf_clip_param": 10.0,
-                "grad_clip": 0.5,
-                "grad_clip_by": "global_norm",
+                **PAPER_PPO,
+                "num_epochs": 1,  # 3 in the paper; 1 keeps this run to minutes
                 "model_config": {"max_seq_len": 32},
                 **config_keys(dve_options("sparse_dve", game="coinrun")),
                 "evaluation_interval": 10,
