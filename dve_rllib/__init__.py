@@ -18,19 +18,14 @@ from typing import Any
 __all__ = ["DVEPPO", "DVEPPOConfig", "register"]
 __version__ = "0.1.0"
 
-_registered = False
-
-
 def register() -> None:
     """Registers the envs and algorithms with Ray Tune's registry (idempotent).
 
     Names: env ``"procgen"`` and ``"dve_testbed"``, algorithm ``"DVEPPO"``.
     Call it in the driver before Tune or RLlib resolve those names; Ray
-    ships the registry to the env runners and learners.
+    ships the registry to the env runners and learners. ``ray.shutdown()``
+    empties Tune's registry, so call it again after one (it is cheap).
     """
-    global _registered
-    if _registered:
-        return
     from ray.tune.registry import register_trainable
 
     from dve_rllib.algorithms.dve_ppo import DVEPPO
@@ -38,7 +33,6 @@ def register() -> None:
 
     register_envs()
     register_trainable("DVEPPO", DVEPPO)
-    _registered = True
 
 
 def __getattr__(name: str) -> Any:

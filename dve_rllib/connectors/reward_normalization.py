@@ -157,11 +157,14 @@ class UseNormalizedRewards(ConnectorV2):
                     "normalised rewards recorded by the env runner's NormalizeRewards piece; "
                     "reward_normalization must be on for the env runners that sampled it"
                 )
-            rewards = np.asarray(record["rewards"], dtype=np.float32)
+            # The buffer holds the lookback steps first, then this chunk's. It is
+            # replaced, not written into: episodes that came through Ray's object
+            # store hold read-only arrays (and `set_rewards` would check every
+            # value against the reward space, with a warning each).
+            buffer = episode.rewards
+            lookback = list(buffer.data[: buffer.lookback])
             if episode.is_numpy:
-                # Episodes that came through Ray's object store hold read-only arrays.
-                episode.rewards.data = np.array(episode.rewards.data, dtype=np.float32)
-                episode.set_rewards(new_data=rewards)
+                buffer.data = np.asarray(lookback + record["rewards"], dtype=np.float32)
             else:
-                episode.set_rewards(new_data=list(rewards))
+                buffer.data = lookback + list(record["rewards"])
         return batch
