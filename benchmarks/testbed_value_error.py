@@ -38,10 +38,10 @@ sys.path.insert(0, str(REPO))
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    from dve_rllib.analysis.testbed_study import VARIANTS
+    from dve_rllib.variants import VARIANT_SLUGS
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--variants", nargs="+", default=list(VARIANT_SLUGS), choices=VARIANT_SLUGS)
     parser.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 per variant")
     parser.add_argument(
         "--iterations", type=int, default=60, help="training iterations (512 env steps each)"
@@ -68,6 +68,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
 
+    from dve_rllib.analysis.outputs import json_bytes, write_file
     from dve_rllib.analysis.testbed_study import (
         DEFAULT_TRAINING,
         METRICS,
@@ -138,9 +139,9 @@ def main(argv: list[str] | None = None) -> None:
         }
         for (variant, iteration), g in grouped
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(
-        json.dumps(
+    write_file(
+        args.out,
+        json_bytes(
             {
                 "settings": {
                     "env_config": args.env_config,
@@ -164,10 +165,8 @@ def main(argv: list[str] | None = None) -> None:
                 "table": table,
                 "runtime_s": runtime,
                 "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
-            },
-            indent=2,
-            default=lambda value: value.item(),  # numpy scalars from the DataFrame
-        )
+            }
+        ),
     )
     print(f"wrote {args.out}")
 

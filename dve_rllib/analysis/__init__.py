@@ -1,55 +1,35 @@
-"""The paper's evaluation and analyses: results tables, the testbed study, value clusters.
+"""The paper's evaluation and analyses, as functions with typed arguments.
 
-The command modules listed in ``dve_rllib.cli.rllib.ANALYSIS_COMMANDS``
-expose ``register_cli(subcommands)``, which adds their ``rllib`` subcommands
-(``value_clusters`` adds the ``analyze`` group, ``decomposition`` joins it); the commands raise :class:`AnalysisError` for bad input
-(a missing path, an empty run directory, a checkpoint of the wrong kind),
-which the CLI turns into one message and exit status 2.
+One module per subject: ``evaluate`` (metrics of a checkpoint; RLlib's own
+evaluation for other algorithms), ``results`` (Tune run dirs -> Table 1 and
+learning curves), ``true_values`` (per-level fine-tuned critic heads and the
+``.npz`` file), ``value_clusters`` (Fig. 1 and the AIC choice of N_b, with
+the GMMs of ``mixtures``), ``decomposition`` (the state-space decomposition),
+``testbed_study`` (exact value errors on the multi-scene testbed); under
+them ``checkpoints``, ``rollouts`` (loading and playing DVEPPO agents),
+``figures`` and ``outputs`` (all-or-nothing writing, JSON, PNG, Markdown).
+The ``rllib`` commands that call them are in ``dve_rllib.cli``.
+
+Bad input raises :class:`AnalysisError`, naming the argument or path and the
+problem. Importing this package imports neither Ray nor torch.
 """
 
 from __future__ import annotations
 
-import os
-import uuid
-from pathlib import Path
-
 from dve_rllib.analysis.errors import AnalysisError
+from dve_rllib.analysis.outputs import (
+    check_out_dir,
+    markdown_table,
+    prepare_out_dir,
+    write_file,
+    write_files,
+)
 
-__all__ = ["AnalysisError", "prepare_out_dir", "write_files"]
-
-
-def prepare_out_dir(out_dir: str | os.PathLike) -> Path:
-    """The output directory, created if missing; AnalysisError if it is a file or cannot be made."""
-    path = Path(out_dir)
-    if path.exists() and not path.is_dir():
-        raise AnalysisError(f"{path}: output path exists and is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise AnalysisError(f"{path}: cannot create the output directory: {err}") from err
-    return path
-
-
-def write_files(out_dir: Path, files: dict[str, bytes]) -> list[Path]:
-    """Write all files or none: each to a temp file in out_dir, then os.replace them all.
-
-    A failure while writing leaves every existing output as it was (and no
-    temp file behind). os.open with mode 0o666 gives the outputs the usual
-    umask permissions (tempfile's would be 0o600).
-    """
-    pending: list[tuple[Path, Path]] = []
-    try:
-        for name, data in files.items():
-            temp = out_dir / f".{name}.{uuid.uuid4().hex[:12]}.tmp"
-            fd = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-            pending.append((temp, out_dir / name))
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(data)
-        for temp, target in pending:
-            os.replace(temp, target)
-    except OSError as err:
-        raise AnalysisError(f"{out_dir}: cannot write the outputs: {err}") from err
-    finally:
-        for temp, _ in pending:
-            temp.unlink(missing_ok=True)
-    return [target for _, target in pending]
+__all__ = [
+    "AnalysisError",
+    "check_out_dir",
+    "markdown_table",
+    "prepare_out_dir",
+    "write_file",
+    "write_files",
+]

@@ -1,8 +1,9 @@
-"""``rllib analyze decompose CHECKPOINT``: the implicit state-space decomposition (paper sec. 8.1).
+"""The implicit state-space decomposition of a Sparse DVE agent (paper sec. 8.1).
 
 A Sparse DVE agent's attention alpha assigns each (state, trajectory) pair
-to one value cluster. This command plays episodes, assigns every step to the
-head with the largest alpha_i (the sets S_i of the paper) and writes:
+to one value cluster. :func:`decompose` (``rllib analyze decompose``) plays
+episodes, assigns every step to the head with the largest alpha_i (the sets
+S_i of the paper) and writes:
 
 - ``decomposition.json``: the share of steps per head, the mean confusion
   delta = 1 / (N_b sum_i alpha_i^2) (1/N_b = fully sparse, 1 = uniform), the
@@ -19,26 +20,18 @@ The decomposition needs a DVE critic with N_b >= 2 heads: a scalar critic
 
 from __future__ import annotations
 
-import argparse
-import io
+import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dve_rllib.analysis import AnalysisError
-from dve_rllib.analysis.value_clusters import (
-    check_out_dir,
-    figure_png,
-    json_bytes,
-    require_positive,
-    single_threaded,
-    write_outputs,
-)
+from dve_rllib.analysis.errors import AnalysisError, require_positive
+from dve_rllib.analysis.outputs import check_out_dir, figure_png, json_bytes, write_files
+from dve_rllib.analysis.threads import single_threaded
 
 if TYPE_CHECKING:
-    from matplotlib.figure import Figure
-
     from dve_rllib.analysis.rollouts import Agent
 
 #: A head's frame grid samples its grid x grid frames among its
@@ -48,45 +41,95 @@ CONFIDENT_POOL = 4
 #: t-SNE's usual perplexity, lowered for small samples (it must stay below N).
 TSNE_PERPLEXITY = 30.0
 MIN_TSNE_POINTS = 4
-GRID_PAD = 2
-GRID_HEADER = 18
 
 
-def add_analyze_command(commands: argparse._SubParsersAction) -> None:
-    """Adds ``decompose`` to the ``rllib analyze`` commands."""
-    parser = commands.add_parser(
-        "decompose",
-        help="state-space decomposition of a Sparse DVE agent: steps per head, t-SNE, frames per head",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+def decompose(
+    checkpoint: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    episodes: int = 20,
+    levels: str = "train",
+    explore: bool = True,
+    num_envs: int = 8,
+    tsne_points: int = 3000,
+    grid: int = 8,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> tuple[dict[str, Any], list[Path]]:
+    """The decomposition of a DVEPPO agent with N_b >= 2 heads; writes the files listed above.
+
+    Plays ``episodes`` episodes (``num_envs`` games in parallel) on the
+    agent's training or unseen test ``levels`` ("train" or "test"), sampling
+    actions if ``explore`` else taking the most likely one; the t-SNE shows
+    ``tsne_points`` steps, each head's grid ``grid`` x ``grid`` frames.
+    ``seed`` seeds the levels, actions and subsamples. ``progress(done,
+    total)`` is called after each episode, ``log`` with a line before the
+    t-SNE. Returns the JSON report and the written paths.
+    """
+    from dve_rllib.analysis.figures import frame_grid, frame_grid_png, tsne_figure
+    from dve_rllib.analysis.rollouts import level_env_config, load_agent, play_episodes
+
+    require_positive(episodes=episodes, num_envs=num_envs, tsne_points=tsne_points, grid=grid)
+    check_out_dir(out)
+    agent = load_agent(checkpoint)
+    require_dve_heads(agent)
+    env_config = level_env_config(agent.env_config, levels)
+    records = play_episodes(
+        agent,
+        env_config,
+        episodes,
+        explore=explore,
+        record_frames=True,
+        num_envs=num_envs,
+        seed=seed,
+        progress=progress,
     )
-    parser.add_argument(
-        "checkpoint", help="a checkpoint_NNNNNN directory of a DVEPPO trial (N_b >= 2)"
-    )
-    parser.add_argument("--episodes", type=int, default=20, help="episodes to play (default 20)")
-    parser.add_argument(
-        "--levels",
-        choices=("train", "test"),
-        default="train",
-        help="the agent's training levels (default) or the disjoint unseen test levels",
-    )
-    parser.add_argument(
-        "--deterministic", action="store_true", help="greedy actions instead of sampling"
-    )
-    parser.add_argument(
-        "--num-envs", type=int, default=8, help="games played in parallel (default 8)"
-    )
-    parser.add_argument(
-        "--tsne-points", type=int, default=3000, help="steps in the t-SNE (default 3000)"
-    )
-    parser.add_argument(
-        "--grid", type=int, default=8, help="frames per side of each head's grid (default 8)"
-    )
-    parser.add_argument(
-        "--seed", type=int, default=0, help="seed of the levels, actions and subsamples"
-    )
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.set_defaults(func=run)
+    alpha = np.concatenate([r.alpha for r in records]).astype(np.float64)
+    level_seeds = np.concatenate([np.full(r.length, r.level_seed) for r in records])
+    stats = head_statistics(alpha, level_seeds)
+
+    if log is not None:
+        log(f"t-SNE of {min(tsne_points, len(alpha))} of {len(alpha)} steps ...")
+    latents = np.concatenate([r.latents for r in records])
+    indices, coordinates, perplexity = tsne_embedding(latents, tsne_points, seed)
+    files = {
+        "decomposition_tsne.png": figure_png(
+            tsne_figure(coordinates, alpha[indices].argmax(axis=1), agent.num_heads)
+        )
+    }
+
+    frames = np.concatenate([r.frames for r in records])
+    rng = np.random.default_rng(seed)
+    grids: dict[str, Any] = {}
+    for head in range(agent.num_heads):
+        chosen = confident_steps(alpha, head, grid**2, rng)
+        if len(chosen) == 0:
+            grids[str(head)] = None
+            continue
+        name = f"frames_head_{head}.png"
+        min_alpha = float(alpha[chosen, head].min())
+        title = f"head {head}: {len(chosen)} of {stats['steps_per_head'][head]} steps, alpha >= {min_alpha:.2f}"
+        files[name] = frame_grid_png(frame_grid(frames[chosen], grid), title)
+        grids[str(head)] = {"file": name, "frames": len(chosen), "min_alpha": min_alpha}
+
+    report = {
+        "checkpoint": str(agent.checkpoint),
+        "levels": levels,
+        "env_config": env_config,
+        "explore": explore,
+        "episodes": len(records),
+        "num_heads": agent.num_heads,
+        **stats,
+        "tsne": {
+            "file": "decomposition_tsne.png",
+            "points": len(indices),
+            "perplexity": perplexity,
+        },
+        "frame_grids": grids,
+    }
+    files["decomposition.json"] = json_bytes(report)
+    return report, write_files(out, files)
 
 
 def require_dve_heads(agent: Agent) -> None:
@@ -144,30 +187,6 @@ def confident_steps(
     return candidates[np.sort(chosen)]
 
 
-def frame_grid(frames: np.ndarray, columns: int) -> np.ndarray:
-    """[n, H, W, C] uint8 frames as one image, ``columns`` per row, white gaps between."""
-    count, height, width, channels = frames.shape
-    rows = -(-count // columns)
-    cell_h, cell_w = height + GRID_PAD, width + GRID_PAD
-    grid = np.full((rows * cell_h + GRID_PAD, columns * cell_w + GRID_PAD, channels), 255, np.uint8)
-    for index, frame in enumerate(frames):
-        top = GRID_PAD + (index // columns) * cell_h
-        left = GRID_PAD + (index % columns) * cell_w
-        grid[top : top + height, left : left + width] = frame
-    return grid
-
-
-def _grid_png(grid: np.ndarray, title: str) -> bytes:
-    from PIL import Image, ImageDraw
-
-    image = Image.new("RGB", (grid.shape[1], grid.shape[0] + GRID_HEADER), (255, 255, 255))
-    image.paste(Image.fromarray(grid), (0, GRID_HEADER))
-    ImageDraw.Draw(image).text((GRID_PAD, 3), title, fill=(0, 0, 0))
-    buffer = io.BytesIO()
-    image.save(buffer, format="PNG")
-    return buffer.getvalue()
-
-
 def tsne_embedding(
     latents: np.ndarray, max_points: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -183,96 +202,3 @@ def tsne_embedding(
     with single_threaded():
         coordinates = tsne.fit_transform(latents[indices].astype(np.float64))
     return indices, coordinates, perplexity
-
-
-def _tsne_figure(coordinates: np.ndarray, heads: np.ndarray, num_heads: int) -> Figure:
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(7, 6), layout="constrained")
-    axes = figure.add_subplot()
-    for head in range(num_heads):
-        mine = heads == head
-        axes.scatter(
-            coordinates[mine, 0],
-            coordinates[mine, 1],
-            s=4,
-            alpha=0.6,
-            label=f"head {head} ({mine.sum()})",
-        )
-    axes.set_title(f"t-SNE of LSTM latents, {len(heads)} steps, coloured by argmax alpha")
-    axes.set_xticks([])
-    axes.set_yticks([])
-    axes.legend(markerscale=3, fontsize=8)
-    return figure
-
-
-def run(args: argparse.Namespace) -> int:
-    """``rllib analyze decompose``: writes the JSON, the t-SNE and one frame grid per used head."""
-    from tqdm import tqdm
-
-    from dve_rllib.analysis.evaluate import level_env_config
-    from dve_rllib.analysis.rollouts import load_agent, play_episodes
-
-    require_positive(args, "episodes", "num_envs", "tsne_points", "grid")
-    check_out_dir(args.out)
-    agent = load_agent(args.checkpoint)
-    require_dve_heads(agent)
-    env_config = level_env_config(agent.env_config, args.levels)
-    with tqdm(total=args.episodes, desc="playing", unit="episode") as bar:
-        records = play_episodes(
-            agent,
-            env_config,
-            args.episodes,
-            explore=not args.deterministic,
-            record_frames=True,
-            num_envs=args.num_envs,
-            seed=args.seed,
-            progress=lambda done, total: bar.update(done - bar.n),
-        )
-    alpha = np.concatenate([r.alpha for r in records]).astype(np.float64)
-    level_seeds = np.concatenate([np.full(r.length, r.level_seed) for r in records])
-    stats = head_statistics(alpha, level_seeds)
-
-    print(f"t-SNE of {min(args.tsne_points, len(alpha))} of {len(alpha)} steps ...", flush=True)
-    latents = np.concatenate([r.latents for r in records])
-    indices, coordinates, perplexity = tsne_embedding(latents, args.tsne_points, args.seed)
-    files = {
-        "decomposition_tsne.png": figure_png(
-            _tsne_figure(coordinates, alpha[indices].argmax(axis=1), agent.num_heads)
-        )
-    }
-
-    frames = np.concatenate([r.frames for r in records])
-    rng = np.random.default_rng(args.seed)
-    grids: dict[str, Any] = {}
-    for head in range(agent.num_heads):
-        chosen = confident_steps(alpha, head, args.grid**2, rng)
-        if len(chosen) == 0:
-            grids[str(head)] = None
-            continue
-        name = f"frames_head_{head}.png"
-        min_alpha = float(alpha[chosen, head].min())
-        title = f"head {head}: {len(chosen)} of {stats['steps_per_head'][head]} steps, alpha >= {min_alpha:.2f}"
-        files[name] = _grid_png(frame_grid(frames[chosen], args.grid), title)
-        grids[str(head)] = {"file": name, "frames": len(chosen), "min_alpha": min_alpha}
-
-    report = {
-        "checkpoint": str(agent.checkpoint),
-        "levels": args.levels,
-        "env_config": env_config,
-        "explore": not args.deterministic,
-        "episodes": len(records),
-        "num_heads": agent.num_heads,
-        **stats,
-        "tsne": {
-            "file": "decomposition_tsne.png",
-            "points": len(indices),
-            "perplexity": perplexity,
-        },
-        "frame_grids": grids,
-    }
-    shares = ", ".join(f"head {i} {share:.1%}" for i, share in enumerate(stats["share_per_head"]))
-    print(f"{stats['steps']} steps: {shares}; mean confusion {stats['mean_confusion']:.3f}")
-    files["decomposition.json"] = json_bytes(report)
-    write_outputs(args.out, files)
-    return 0

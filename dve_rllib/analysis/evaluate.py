@@ -1,192 +1,258 @@
-"""``rllib evaluate CHECKPOINT``: the paper's metrics for a trained agent.
+"""The paper's metrics for a trained agent, or RLlib's own evaluation for other algorithms.
 
-Plays episodes on the training levels or on unseen test levels (the level
-split of ``dve_rllib.envs``) and reports mean total reward, mean episode length
-and navigation efficiency (mean reward / mean length; Table 1 shows it
-x 1e-2), optionally per level, as a table on stdout and as JSON. ``--gif``
-writes episodes with the attention weights alpha drawn beside the frames.
+:func:`evaluate` (``rllib evaluate``) takes a checkpoint, or a trial
+directory (its latest checkpoint). A DVEPPO checkpoint plays episodes on
+the training levels or on unseen test levels (the level split of
+``dve_rllib.envs``) and reports mean total reward, mean episode length and
+navigation efficiency (mean reward / mean length; Table 1 shows it x 1e-2),
+optionally per level, and can write episodes as a GIF with the attention
+weights alpha drawn beside the frames. A checkpoint of another RLlib
+algorithm is restored with RLlib's ``Algorithm.from_checkpoint`` and
+evaluated with ``Algorithm.evaluate`` on its own env and evaluation config
+(:func:`evaluate_with_rllib`).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
+import contextlib
+import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from dve_rllib.analysis import AnalysisError, prepare_out_dir, write_files
+from dve_rllib.analysis.checkpoints import CheckpointInfo, read_checkpoint, resolve_checkpoint
+from dve_rllib.analysis.errors import AnalysisError, require_positive
+from dve_rllib.analysis.outputs import check_out_file, json_bytes, write_file
+from dve_rllib.analysis.rollouts import level_env_config
 from dve_rllib.metrics import Episode, summarize, summarize_per_level
 
-GIF_SCALE = 4  # 64x64 frames shown at 256x256
-BAR_PANEL_WIDTH = 160
+DEFAULT_LEVELS = "test"
+DEFAULT_NUM_ENVS = 8
 
 
-def level_env_config(agent_env_config: dict[str, Any], levels: str) -> dict[str, Any]:
-    """The agent's training env_config restricted to its training or test levels."""
-    from dve_rllib.envs import evaluation_env_config
+def evaluate(
+    checkpoint: str | os.PathLike,
+    *,
+    episodes: int = 100,
+    levels: str | None = None,
+    per_level: bool = False,
+    explore: bool = True,
+    num_envs: int | None = None,
+    seed: int = 0,
+    out: str | os.PathLike | None = None,
+    gif: str | os.PathLike | None = None,
+    gif_episodes: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[dict[str, Any], list[Path]]:
+    """Evaluates a checkpoint (or a trial directory's latest) over ``episodes`` episodes.
 
-    env_config = {k: v for k, v in agent_env_config.items() if k != "num_envs"}
-    if not env_config.get("num_levels"):
-        if levels == "test":
-            raise AnalysisError(
-                "--levels test: the agent trained on all levels (num_levels = 0), so no level is unseen"
+    DVEPPO: ``levels`` "train" or "test" (default), ``num_envs`` games in
+    parallel (default 8), actions sampled if ``explore`` else the most
+    likely one, ``seed`` for the level sequence and the actions; the report
+    holds the metrics of ``dve_rllib.metrics.summarize``, per level too if
+    ``per_level``; ``gif`` gets the first ``gif_episodes`` episodes.
+    ``progress(done, total)`` is called after each episode. Another
+    algorithm: :func:`evaluate_with_rllib`, which takes ``episodes``,
+    ``explore`` and ``seed`` only (the others are DVEPPO's and refused).
+
+    The report also goes to ``out`` as JSON. Returns it and the written
+    paths. AnalysisError (naming the argument or path) for bad input, before
+    anything is played.
+    """
+    require_positive(episodes=episodes, gif_episodes=gif_episodes)
+    if num_envs is not None:
+        require_positive(num_envs=num_envs)
+    for output in (out, gif):
+        check_out_file(output)
+    info = read_checkpoint(resolve_checkpoint(checkpoint))
+    if info.is_dveppo:
+        report, gif_bytes = _evaluate_dveppo(
+            info,
+            episodes=episodes,
+            levels=DEFAULT_LEVELS if levels is None else levels,
+            per_level=per_level,
+            explore=explore,
+            num_envs=DEFAULT_NUM_ENVS if num_envs is None else num_envs,
+            seed=seed,
+            gif_episodes=gif_episodes if gif is not None else 0,
+            progress=progress,
+        )
+    else:
+        dveppo_only = [
+            name
+            for name, given in (
+                ("levels", levels is not None),
+                ("per_level", per_level),
+                ("num_envs", num_envs is not None),
+                ("gif", gif is not None),
             )
-        return env_config
-    if levels == "test":
-        return evaluation_env_config(env_config)
-    return {**env_config, "level_split": "train"}
+            if given
+        ]
+        if dveppo_only:
+            raise AnalysisError(
+                f"{info.path}: a {info.algorithm} checkpoint is evaluated by RLlib's "
+                f"Algorithm.evaluate on its own env and evaluation config; "
+                f"{', '.join(dveppo_only)} only apply to DVEPPO checkpoints"
+            )
+        report = evaluate_with_rllib(info, episodes=episodes, explore=explore, seed=seed)
+        gif_bytes = None
+    written = []
+    if out is not None:
+        written.append(write_file(out, json_bytes(report)))
+    if gif_bytes is not None:
+        written.append(write_file(gif, gif_bytes))
+    return report, written
 
 
-def register_cli(subcommands: argparse._SubParsersAction) -> None:
-    parser = subcommands.add_parser(
-        "evaluate",
-        help="evaluate a DVEPPO checkpoint on training or unseen test levels",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("checkpoint", help="a checkpoint_NNNNNN directory of a DVEPPO trial")
-    parser.add_argument("--episodes", type=int, default=100, help="episodes to play (default 100)")
-    parser.add_argument(
-        "--levels",
-        choices=("train", "test"),
-        default="test",
-        help="the agent's training levels, or the disjoint block of unseen test levels (default)",
-    )
-    parser.add_argument("--per-level", action="store_true", help="also report each level seed")
-    parser.add_argument(
-        "--deterministic", action="store_true", help="greedy actions instead of sampling"
-    )
-    parser.add_argument(
-        "--num-envs", type=int, default=8, help="games played in parallel (default 8)"
-    )
-    parser.add_argument(
-        "--seed", type=int, default=0, help="seed of the level sequence and the actions"
-    )
-    parser.add_argument("--out", type=Path, help="write the metrics as JSON to this file")
-    parser.add_argument(
-        "--gif", type=Path, help="write the first episodes as a GIF with alpha beside the frames"
-    )
-    parser.add_argument(
-        "--gif-episodes", type=int, default=1, help="episodes in the GIF (default 1)"
-    )
-    parser.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
+def _evaluate_dveppo(
+    info: CheckpointInfo,
+    *,
+    episodes: int,
+    levels: str,
+    per_level: bool,
+    explore: bool,
+    num_envs: int,
+    seed: int,
+    gif_episodes: int,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[dict[str, Any], bytes | None]:
     from dve_rllib.analysis.rollouts import load_agent, play_episodes
 
-    for name in ("episodes", "num_envs", "gif_episodes"):
-        if getattr(args, name) < 1:
-            raise AnalysisError(
-                f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}"
-            )
-    for output in (args.out, args.gif):
-        if output is not None and output.is_dir():
-            raise AnalysisError(f"{output}: is a directory; give a file path")
-    agent = load_agent(args.checkpoint)
-    env_config = level_env_config(agent.env_config, args.levels)
-    print(
-        f"evaluating {agent.checkpoint} on {args.levels} levels: {args.episodes} episodes",
-        flush=True,
-    )
+    agent = load_agent(info.path)
+    env_config = level_env_config(agent.env_config, levels)
     records = play_episodes(
         agent,
         env_config,
-        args.episodes,
-        explore=not args.deterministic,
-        record_frames=args.gif is not None,
-        num_envs=args.num_envs,
-        seed=args.seed,
-        progress=_progress_printer(),
+        episodes,
+        explore=explore,
+        record_frames=gif_episodes > 0,
+        num_envs=num_envs,
+        seed=seed,
+        progress=progress,
     )
-    episodes = [Episode(r.level_seed, r.total_reward, r.length) for r in records]
+    played = [Episode(r.level_seed, r.total_reward, r.length) for r in records]
     report: dict[str, Any] = {
         "checkpoint": str(agent.checkpoint),
-        "levels": args.levels,
+        "algorithm": info.algorithm,
+        "levels": levels,
         "env_config": env_config,
-        "explore": not args.deterministic,
-        **summarize(episodes),
+        "explore": explore,
+        **summarize(played),
     }
-    if args.per_level:
+    if per_level:
         report["per_level"] = {
-            str(seed): stats for seed, stats in summarize_per_level(episodes).items()
+            str(seed): stats for seed, stats in summarize_per_level(played).items()
         }
-    _print_report(report)
-    if args.out is not None:
-        write_atomically(args.out, json.dumps(report, indent=2).encode())
-        print(f"written: {args.out}")
-    if args.gif is not None:
-        write_atomically(args.gif, attention_gif(records[: args.gif_episodes]))
-        print(f"written: {args.gif}")
-    return 0
+    gif_bytes = None
+    if gif_episodes > 0:
+        from dve_rllib.analysis.figures import attention_gif
+
+        gif_bytes = attention_gif(records[:gif_episodes])
+    return report, gif_bytes
 
 
-def _progress_printer():
-    def show(done: int, total: int) -> None:
-        step = max(1, total // 10)
-        if done == total or done % step == 0:
-            print(f"  episodes {done}/{total}", flush=True)
+def evaluate_with_rllib(
+    checkpoint: str | os.PathLike | CheckpointInfo,
+    *,
+    episodes: int = 100,
+    explore: bool = True,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """RLlib's own evaluation of any algorithm checkpoint: ``Algorithm.evaluate``.
 
-    return show
+    The algorithm is restored with ``Algorithm.from_checkpoint`` from its
+    checkpointed config, changed only so that it evaluates here: one
+    evaluation of ``episodes`` episodes on the local evaluation env runner
+    (``evaluation_num_env_runners=0``, no training env runners, a local
+    learner on CPU), with the algorithm's own env and evaluation config,
+    ``explore`` as the evaluation's exploration and ``seed`` as its seed.
+    Uses the connected Ray cluster if ``ray.init`` was called, else a local
+    Ray instance on 127.0.0.1 for the duration. The report holds RLlib's
+    episode figures under RLlib's names.
+    """
+    from ray.rllib.algorithms.algorithm import Algorithm
+    from ray.rllib.utils.error import EnvError
+    from ray.rllib.utils.metrics import (
+        ENV_RUNNER_RESULTS,
+        EPISODE_LEN_MAX,
+        EPISODE_LEN_MEAN,
+        EPISODE_LEN_MIN,
+        EPISODE_RETURN_MAX,
+        EPISODE_RETURN_MEAN,
+        EPISODE_RETURN_MIN,
+        NUM_ENV_STEPS_SAMPLED,
+        NUM_EPISODES,
+    )
+
+    import dve_rllib
+
+    require_positive(episodes=episodes)
+    info = checkpoint if isinstance(checkpoint, CheckpointInfo) else read_checkpoint(checkpoint)
+    config = dict(info.config)
+    config.update(
+        num_env_runners=0,
+        num_learners=0,
+        num_gpus_per_learner=0,
+        evaluation_interval=config.get("evaluation_interval") or 1,
+        evaluation_num_env_runners=0,
+        evaluation_duration=episodes,
+        evaluation_duration_unit="episodes",
+        evaluation_parallel_to_training=False,
+        evaluation_config={**(config.get("evaluation_config") or {}), "explore": explore},
+        seed=seed,
+    )
+    dve_rllib.register()  # the checkpoint's env may be one of ours ("procgen", ...)
+    with _connected_ray():
+        try:
+            algo = Algorithm.from_checkpoint(str(info.path), config=config)
+        except (ValueError, KeyError, EnvError) as err:
+            raise AnalysisError(
+                f"{info.path}: RLlib cannot restore this {info.algorithm} checkpoint: {err}"
+            ) from err
+        try:
+            results = algo.evaluate()[ENV_RUNNER_RESULTS]
+        finally:
+            algo.stop()
+    figures = (
+        NUM_EPISODES,
+        EPISODE_RETURN_MEAN,
+        EPISODE_RETURN_MIN,
+        EPISODE_RETURN_MAX,
+        EPISODE_LEN_MEAN,
+        EPISODE_LEN_MIN,
+        EPISODE_LEN_MAX,
+        NUM_ENV_STEPS_SAMPLED,
+    )
+    report = {
+        "checkpoint": str(info.path),
+        "algorithm": info.algorithm,
+        "env": info.config.get("env"),
+        "explore": explore,
+        "evaluation": "Algorithm.evaluate",
+        **{name: _plain(results.get(name)) for name in figures},
+    }
+    return report
 
 
-def _print_report(report: dict[str, Any]) -> None:
-    print(f"episodes                      {report['episodes']}")
-    print(f"mean total reward             {report['mean_total_reward']:.3f}")
-    print(f"mean episode length           {report['mean_episode_length']:.1f}")
-    print(f"navigation efficiency x1e-2   {report['navigation_efficiency_x1e-2']:.3f}")
-    for seed, stats in report.get("per_level", {}).items():
-        print(
-            f"  level {seed:>10}: {stats['episodes']:>3} ep, reward {stats['mean_total_reward']:.2f}, "
-            f"length {stats['mean_episode_length']:.1f}, efficiency x1e-2 "
-            f"{stats['navigation_efficiency_x1e-2']:.2f}"
-        )
+def _plain(value: Any) -> Any:
+    """A metric as a plain int or float (RLlib's may be numpy scalars)."""
+    return value.item() if hasattr(value, "item") else value
 
 
-def write_atomically(path: Path, data: bytes) -> None:
-    """Writes one file via a temp file in its directory: never a half-written file."""
-    path = Path(path)
-    write_files(prepare_out_dir(path.parent), {path.name: data})
+@contextlib.contextmanager
+def _connected_ray() -> Iterator[None]:
+    """The connected Ray cluster, else a local instance on 127.0.0.1 until the block ends."""
+    import ray
 
+    from dve_rllib.ray_local import LOOPBACK, loopback_environment
 
-def attention_gif(records) -> bytes:
-    """GIF bytes: each frame enlarged, with a bar per head (alpha_i) and V beside it."""
-    import imageio.v3 as iio
-
-    frames = []
-    for record in records:
-        if record.frames is None:
-            raise AnalysisError("episodes were played without recording frames")
-        for t in range(record.length):
-            frames.append(
-                _compose(
-                    record.frames[t], record.alpha[t], float(record.values[t]), record.level_seed
-                )
-            )
-    if not frames:
-        raise AnalysisError("no frames to write")
-    return iio.imwrite("<bytes>", np.stack(frames), extension=".gif", duration=50, loop=0)
-
-
-def _compose(frame: np.ndarray, alpha: np.ndarray, value: float, level_seed: int) -> np.ndarray:
-    from PIL import Image, ImageDraw
-
-    big = np.kron(frame, np.ones((GIF_SCALE, GIF_SCALE, 1), dtype=np.uint8))
-    height = big.shape[0]
-    panel = Image.new("RGB", (BAR_PANEL_WIDTH, height), (255, 255, 255))
-    draw = ImageDraw.Draw(panel)
-    num_heads = len(alpha)
-    top, bottom = 22, height - 34
-    slot = (BAR_PANEL_WIDTH - 20) / num_heads
-    for i, weight in enumerate(alpha):
-        x0 = 10 + i * slot + slot * 0.15
-        x1 = 10 + (i + 1) * slot - slot * 0.15
-        y0 = bottom - float(weight) * (bottom - top)
-        draw.rectangle([x0, top, x1, bottom], outline=(200, 200, 200))
-        draw.rectangle([x0, y0, x1, bottom], fill=(40, 90, 200))
-        draw.text((x0, bottom + 4), f"a{i}", fill=(0, 0, 0))
-    draw.text((10, 4), f"V={value:.2f}", fill=(0, 0, 0))
-    draw.text((10, height - 14), f"level {level_seed}", fill=(0, 0, 0))
-    return np.concatenate([big, np.asarray(panel)], axis=1)
+    if ray.is_initialized():
+        yield
+        return
+    loopback_environment()
+    os.environ.setdefault("RAY_AUTH_MODE", "token")  # Ray's default, named: no warning
+    ray.init(address="local", _node_ip_address=LOOPBACK, include_dashboard=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()

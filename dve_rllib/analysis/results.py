@@ -25,15 +25,12 @@ row wins.
 
 from __future__ import annotations
 
-import argparse
-import io
 import json
 import math
 import os
 import re
-import sys
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,8 +38,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dve_rllib.analysis import AnalysisError, prepare_out_dir, write_files
+from dve_rllib.analysis.errors import AnalysisError
+from dve_rllib.analysis.outputs import figure_png, markdown_table, prepare_out_dir, write_files
 from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
+from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANTS, game_class, variant_of
 
 LEVELS = ("test", "train")
 # Where each level set's episode metrics are: the evaluation env runners play
@@ -55,13 +54,9 @@ LEVEL_DESCRIPTION = {
 }
 DEFAULT_LAST_K = 3
 
-VARIANTS = ("PPO", "DVE", "Sparse DVE")
-_VARIANT_SLUG = {"PPO": "ppo", "DVE": "dve", "Sparse DVE": "sparse_dve"}
-_CC_SCHEDULES = ("off", "always", "after", "plateau")
+# A Trial's variant is its label (Table 1's headers); the table's columns use the slug.
+_SLUG_OF_LABEL = {variant.label: slug for slug, variant in VARIANTS.items()}
 
-# The paper's game classes (sec. 6): L_CC from the start / after DVE pre-training.
-CLASS_1 = ("coinrun", "caveflyer", "climber", "jumper")
-CLASS_2 = ("plunder", "dodgeball", "fruitbot", "starpilot")
 _DISPLAY_NAMES = {
     "bigfish": "BigFish",
     "bossfight": "BossFight",
@@ -89,7 +84,6 @@ METRICS = (
 
 # Runs of one game whose lengths differ by more than this are flagged.
 _LENGTH_TOLERANCE = 0.05
-_VARIANT_COLORS = {"PPO": "tab:blue", "DVE": "tab:orange", "Sparse DVE": "tab:green"}
 
 
 class IncompleteTrialError(AnalysisError):
@@ -207,12 +201,9 @@ def _cell_of(path: Path, config: dict[str, Any]) -> tuple[str, str]:
             f"{path}: not a DVEPPO run: params.json has no 'dve_value_head' (found "
             f"{len(config)} keys, env={config.get('env')!r}, dve_* keys: {dve_keys or 'none'})"
         )
-    head, schedule = config["dve_value_head"], config.get("dve_cc_schedule", "off")
-    if head == "scalar":
-        variant = "PPO"
-    elif head == "dve" and schedule in _CC_SCHEDULES:
-        variant = "DVE" if schedule == "off" else "Sparse DVE"
-    else:
+    slug = variant_of(config)
+    if slug is None:
+        head, schedule = config["dve_value_head"], config.get("dve_cc_schedule", "off")
         raise AnalysisError(
             f"{path}: unknown DVEPPO variant: dve_value_head={head!r}, dve_cc_schedule={schedule!r}"
         )
@@ -223,10 +214,13 @@ def _cell_of(path: Path, config: dict[str, Any]) -> tuple[str, str]:
             f"{path}: params.json has no env_config.env_name (env={config.get('env')!r}, "
             f"env_config={env_config!r}); the game of a run is its ProcGen env_name"
         )
-    return game, variant
+    return game, VARIANTS[slug].label
 
 
 def _read_results(path: Path) -> pd.DataFrame:
+    """The rows of a result.json, flattened to ``a/b/c`` columns as Tune flattens them."""
+    from ray.tune.utils import flatten_dict
+
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as err:
@@ -252,23 +246,13 @@ def _read_results(path: Path) -> pd.DataFrame:
                 "an integer training_iteration"
             )
         row.pop("config", None)  # a copy of params.json in every row
-        rows.append(_flatten(row))
+        rows.append(flatten_dict(row, delimiter="/"))
     if not rows:
         raise IncompleteTrialError(f"{path}: no result rows yet (the trial never reported)")
     frame = pd.DataFrame.from_records(rows)
     # After a Tune restore, the iterations after the checkpoint are reported again.
     frame = frame.drop_duplicates("training_iteration", keep="last")
     return frame.sort_values("training_iteration", ignore_index=True)
-
-
-def _flatten(row: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in row.items():
-        if isinstance(value, dict):
-            flat.update(_flatten(value, f"{prefix}{key}/"))
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
 
 
 # --------------------------------------------------------------------------- metrics
@@ -353,18 +337,13 @@ def final_metrics(trial: Trial, levels: str = "test", last_k: int = DEFAULT_LAST
 # --------------------------------------------------------------------------- table 1
 
 
-def game_class(game: str) -> int | None:
-    """1 or 2 for the paper's game classes, None for the other ProcGen games."""
-    return 1 if game in CLASS_1 else 2 if game in CLASS_2 else None
-
-
 def _game_order(game: str) -> tuple[int, int, str]:
-    paper = CLASS_1 + CLASS_2
-    return (0, paper.index(game), "") if game in paper else (1, 0, game)
+    return (0, PAPER_GAMES.index(game), "") if game in PAPER_GAMES else (1, 0, game)
 
 
 def _column(metric: str, variant: str, stat: str) -> str:
-    return f"{metric}_{_VARIANT_SLUG[variant]}_{stat}"
+    """A Table 1 column, by the variant's slug: ``total_reward_sparse_dve_mean``."""
+    return f"{metric}_{_SLUG_OF_LABEL[variant]}_{stat}"
 
 
 def _cells(trials: Sequence[Trial]) -> dict[tuple[str, str], list[Trial]]:
@@ -416,7 +395,7 @@ def table1(
             "class": game_class(game),
         }
         for metric, _ in METRICS:
-            for variant in VARIANTS:
+            for variant in VARIANT_LABELS:
                 runs = [finals[t] for t in cells.get((game, variant), [])]
                 series = pd.Series([_final_value(f, metric) for f in runs], dtype=float)
                 # NaN mean without runs, NaN std with one
@@ -446,7 +425,7 @@ def _warn_incomparable(
         if final.reports < last_k:
             warn(
                 f"{trial.path}: only {final.reports} {levels}-level report(s), "
-                f"fewer than --last {last_k}"
+                f"fewer than last_k = {last_k}"
             )
         if levels == "test":
             eval_env = (trial.config.get("evaluation_config") or {}).get("env_config")
@@ -491,12 +470,9 @@ def table1_markdown(table: pd.DataFrame) -> str:
     A metric is bolded only where at least two variants have runs (ties: all).
     """
     header = ["Class", "Environment"] + [
-        f"{title}: {variant}" for _, title in METRICS for variant in VARIANTS
+        f"{title}: {variant}" for _, title in METRICS for variant in VARIANT_LABELS
     ]
-    lines = [
-        "| " + " | ".join(header) + " |",
-        "| " + " | ".join(["---", "---"] + ["---:"] * (len(header) - 2)) + " |",
-    ]
+    rows = []
     previous_class: object = "none yet"
     for _, row in table.iterrows():
         klass = None if pd.isna(row["class"]) else int(row["class"])
@@ -506,12 +482,12 @@ def table1_markdown(table: pd.DataFrame) -> str:
         for metric, _ in METRICS:
             means = {
                 v: row[_column(metric, v, "mean")]
-                for v in VARIANTS
+                for v in VARIANT_LABELS
                 if row[_column(metric, v, "n")] > 0
                 and math.isfinite(row[_column(metric, v, "mean")])
             }
             best = max(means.values()) if len(means) >= 2 else None
-            for v in VARIANTS:
+            for v in VARIANT_LABELS:
                 cells.append(
                     _format_cell(
                         row[_column(metric, v, "mean")],
@@ -520,25 +496,26 @@ def table1_markdown(table: pd.DataFrame) -> str:
                         bold=best is not None and means.get(v) == best,
                     )
                 )
-        lines.append("| " + " | ".join(cells) + " |")
+        rows.append(cells)
 
     levels, last_k = table["levels"].iloc[0], int(table["last_k"].iloc[0])
     source = "evaluation reports" if levels == "test" else "training-iteration reports"
     counts = "; ".join(
         f"{row['environment']} "
-        + "/".join(str(int(row[_column("total_reward", v, "n")])) for v in VARIANTS)
+        + "/".join(str(int(row[_column("total_reward", v, "n")])) for v in VARIANT_LABELS)
         for _, row in table.iterrows()
     )
-    single = any((table[_column("total_reward", v, "n")] == 1).any() for v in VARIANTS)
+    single = any((table[_column("total_reward", v, "n")] == 1).any() for v in VARIANT_LABELS)
     notes = [
         f"Final performance on the {LEVEL_DESCRIPTION[levels]}: per run, the mean of its last "
         f"{last_k} {source}. Cells: mean ± sample std (ddof = 1) over runs; bold: the best "
         "variant. Navigation efficiency = mean total reward / mean episode length, × 100.",
-        f"Runs per cell (PPO/DVE/Sparse DVE): {counts}."
+        f"Runs per cell ({'/'.join(VARIANT_LABELS)}): {counts}."
         + (" A cell with n = 1 shows no ±." if single else ""),
     ]
     title = "**Table 1: final performance comparison.**"
-    return "\n".join([title, "", *lines, "", *notes]) + "\n"
+    lines = markdown_table(header, rows, align="ll" + "r" * (len(header) - 2))
+    return "\n".join([title, "", lines, "", *notes]) + "\n"
 
 
 # --------------------------------------------------------------------------- writing
@@ -591,188 +568,87 @@ def plot_learning_curves(
     """One PNG per game, ``curves_<game>.png``: reward and episode length against env steps.
 
     One line per variant (the mean over its runs, see learning_curve) with a
-    band from the min to the max over runs. Drawn on a matplotlib Agg canvas,
-    without pyplot's global state.
+    band from the min to the max over runs (``figures.learning_curves_figure``).
     """
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError as err:
-        raise AnalysisError(
-            f"plotting needs matplotlib: pip install 'dve_rllib[analysis]' ({err})"
-        ) from err
+    from dve_rllib.analysis.figures import learning_curves_figure
+
     _check_levels(levels)
-    path = prepare_out_dir(out_dir)
+    prepare_out_dir(out_dir)
     cells = _cells(trials)
     files = {}
     for game in sorted({t.game for t in trials}, key=_game_order):
-        figure = Figure(figsize=(11, 4), layout="constrained")
-        FigureCanvasAgg(figure)
-        axes = figure.subplots(1, 2)
-        for variant in VARIANTS:
-            runs = cells.get((game, variant))
-            if not runs:
-                continue
-            curve = learning_curve(runs, levels)
-            color = _VARIANT_COLORS[variant]
-            for ax, metric in zip(axes, ("total_reward", "episode_length"), strict=True):
-                x = curve["env_steps"]
-                ax.plot(
-                    x,
-                    curve[f"{metric}_mean"],
-                    color=color,
-                    marker="." if len(x) <= 100 else None,  # sparse evaluation reports
-                    label=f"{variant} (n={len(runs)})",
-                )
-                ax.fill_between(
-                    x, curve[f"{metric}_min"], curve[f"{metric}_max"], color=color, alpha=0.2
-                )
-        for ax, ylabel in zip(axes, ("total reward", "episode length"), strict=True):
-            ax.set_xlabel("env steps")
-            ax.set_ylabel(ylabel)
-            ax.grid(alpha=0.3)
-        axes[0].legend(loc="best")
-        figure.suptitle(
+        curves = [
+            (_SLUG_OF_LABEL[variant], variant, learning_curve(runs, levels), len(runs))
+            for variant in VARIANT_LABELS
+            if (runs := cells.get((game, variant)))
+        ]
+        title = (
             f"{_DISPLAY_NAMES.get(game, game)}: {LEVEL_DESCRIPTION[levels]}; "
             "mean over runs, band = min to max"
         )
-        buffer = io.BytesIO()
-        figure.savefig(buffer, format="png", dpi=100)
-        files[_curve_filename(game)] = buffer.getvalue()
-    return write_files(path, files)
+        files[_curve_filename(game)] = figure_png(
+            learning_curves_figure(title, curves), tight=False
+        )
+    return write_files(out_dir, files)
 
 
-# --------------------------------------------------------------------------- CLI
-
-_DESCRIPTION = """\
-Collect training runs (Ray Tune trial dirs written by `rllib train file`) and
-write the paper's Table 1 and learning curves.
-
-Each PATH is a storage, experiment or trial directory; every directory under it
-with params.json and result.json is one run. A run's cell is its game
-(env_config.env_name), its variant (dve_value_head scalar: PPO; dve with
-dve_cc_schedule off: DVE; otherwise Sparse DVE) and its seed (config seed, else
-the trial directory name).
-
-Final performance of a run = the means of episode return and length over its
-last K reports of the chosen levels: --levels test (default, the paper's
-generalisation protocol) uses the evaluation env runners on unseen levels,
---levels train the training env runners. Navigation efficiency = mean reward /
-mean length (x 100 in the table). Cells are mean +/- sample std over seeds.
-
-Writes DIR/table1.md, DIR/table1.csv and DIR/curves_<game>.png (mean over runs,
-band = min to max over runs), each replaced atomically.
-"""
-
-_EPILOG = """\
-examples:
-  rllib results results/ --out paper_results
-  rllib results results/coinrun-ppo results/coinrun-dve results/coinrun-sparse-dve \\
-      --out out --levels train --last 5
-"""
+# --------------------------------------------------------------------------- all of it
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
+@dataclass(frozen=True)
+class Results:
+    """What :func:`tabulate` read and wrote."""
+
+    trial_dirs: list[Path]  # every trial dir found
+    trials: list[Trial]  # the ones tabulated (without the skipped)
+    table: pd.DataFrame  # table1()
+    written: list[Path]  # table1.md, table1.csv, curves_<game>.png
 
 
-def register_cli(subcommands: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add `rllib results PATH [PATH ...] --out DIR [--levels] [--last K] [--skip-incomplete]`."""
-    parser = subcommands.add_parser(
-        "results",
-        help="Table 1 and learning curves from training runs: rllib results PATH... --out DIR",
-        description=_DESCRIPTION,
-        epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument(
-        "paths", nargs="+", metavar="PATH", help="storage, experiment or trial directory"
-    )
-    parser.add_argument(
-        "--out", required=True, metavar="DIR", help="output directory (created if missing)"
-    )
-    parser.add_argument(
-        "--levels",
-        choices=LEVELS,
-        default="test",
-        help="test: evaluation on unseen levels (default); train: training levels",
-    )
-    parser.add_argument(
-        "--last",
-        type=_positive_int,
-        default=DEFAULT_LAST_K,
-        metavar="K",
-        help=f"final performance = mean of a run's last K reports (default {DEFAULT_LAST_K})",
-    )
-    parser.add_argument(
-        "--skip-incomplete",
-        action="store_true",
-        help="skip, with a warning, runs with no results yet or that never reported the "
-        "chosen levels, instead of failing",
-    )
-    parser.set_defaults(func=run)
-    return parser
+def tabulate(
+    paths: Iterable[str | os.PathLike],
+    out: str | os.PathLike,
+    *,
+    levels: str = "test",
+    last_k: int = DEFAULT_LAST_K,
+    skip_incomplete: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> Results:
+    """Table 1 and the learning curves of every trial under ``paths``, written into ``out``.
 
-
-def _print_warning(
-    message: Warning | str,
-    category: type[Warning],
-    filename: str,
-    lineno: int,
-    file: Any = None,
-    line: str | None = None,
-) -> None:
-    """warnings.showwarning for the CLI: one `rllib: warning:` line, without source location."""
-    print(f"rllib: warning: {message}", file=sys.stderr)
-
-
-def run(args: argparse.Namespace) -> int:
-    """`rllib results`: load, tabulate, plot, print. AnalysisError propagates to the CLI."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("always", ResultsWarning)
-        warnings.showwarning = _print_warning
-        return _run(args)
-
-
-def _run(args: argparse.Namespace) -> int:
-    dirs = trial_dirs(args.paths)
-    print(f"reading {len(dirs)} trial director{'y' if len(dirs) == 1 else 'ies'}")
+    ``levels`` and ``last_k`` as in :func:`table1`. A trial with no result
+    rows yet, or that never reported the chosen levels, is an error, or with
+    ``skip_incomplete`` skipped with a ResultsWarning. ``log`` gets a line
+    per trial read. AnalysisError if no trial is left.
+    """
+    say = log or (lambda line: None)
+    paths = list(paths)
+    dirs = trial_dirs(paths)
+    say(f"reading {len(dirs)} trial director{'y' if len(dirs) == 1 else 'ies'}")
     trials = []
     for number, trial_dir in enumerate(dirs, 1):
         try:
             trial = load_trial(trial_dir)
-            reports = len(level_reports(trial, args.levels))
+            reports = len(level_reports(trial, levels))
         except IncompleteTrialError as err:
-            if not args.skip_incomplete:
+            if not skip_incomplete:
                 raise
-            warnings.warn(f"skipped: {err}", ResultsWarning, stacklevel=1)
+            warnings.warn(f"skipped: {err}", ResultsWarning, stacklevel=2)
             continue
-        print(
+        say(
             f"  [{number}/{len(dirs)}] {trial.game} {trial.variant} seed {trial.seed}: "
-            f"{len(trial.rows)} iterations, {reports} {args.levels}-level reports  ({trial_dir})"
+            f"{len(trial.rows)} iterations, {reports} {levels}-level reports  ({trial_dir})"
         )
         trials.append(trial)
     if not trials:
-        raise AnalysisError(f"{', '.join(map(str, args.paths))}: no complete trial to tabulate")
+        raise AnalysisError(f"{', '.join(map(str, paths))}: no complete trial to tabulate")
     cells = _cells(trials)
     summary = "; ".join(
         f"{game}: "
-        + ", ".join(f"{v} x{len(cells[(game, v)])}" for v in VARIANTS if (game, v) in cells)
+        + ", ".join(f"{v} x{len(cells[(game, v)])}" for v in VARIANT_LABELS if (game, v) in cells)
         for game in sorted({t.game for t in trials}, key=_game_order)
     )
-    print(f"loaded {len(trials)} trial{'' if len(trials) == 1 else 's'}: {summary}")
-
-    table = table1(trials, args.levels, args.last)
-    written = write_table(table, args.out) + plot_learning_curves(trials, args.out, args.levels)
-    print()
-    print(table1_markdown(table))
-    print("wrote:")
-    for path in written:
-        print(f"  {path}")
-    return 0
+    say(f"loaded {len(trials)} trial{'' if len(trials) == 1 else 's'}: {summary}")
+    table = table1(trials, levels, last_k)
+    written = write_table(table, out) + plot_learning_curves(trials, out, levels)
+    return Results(trial_dirs=dirs, trials=trials, table=table, written=written)

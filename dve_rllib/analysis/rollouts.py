@@ -1,6 +1,6 @@
 """Load a trained DVEPPO agent from a checkpoint and play ProcGen episodes with it.
 
-Shared by ``rllib evaluate`` and the analysis commands: they need, per step,
+Shared by the evaluation and the analyses of DVEPPO agents: they need, per step,
 more than RLlib's env runners report (the attention alpha, the hypotheses
 mu, the value, the LSTM latent, the CNN features, optionally the frame), so
 episodes are played here with the full module (critic included) directly.
@@ -8,20 +8,36 @@ episodes are played here with the full module (critic included) directly.
 
 from __future__ import annotations
 
-import pickle
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from dve_rllib.analysis import AnalysisError
+from dve_rllib.analysis.errors import AnalysisError, require_positive
 
-# Where an RLlib (new API stack) algorithm checkpoint keeps the learner's module.
-MODULE_SUBDIR = Path("learner_group") / "learner" / "rl_module" / "default_policy"
-CTOR_ARGS_FILE = "class_and_ctor_args.pkl"
+#: The level sets of a DVEPPO agent: its training levels, or the disjoint unseen test levels.
+LEVEL_SETS = ("train", "test")
+
+
+def level_env_config(agent_env_config: dict[str, Any], levels: str) -> dict[str, Any]:
+    """The agent's training env_config restricted to its ``levels``, "train" or "test"."""
+    from dve_rllib.envs import evaluation_env_config
+
+    if levels not in LEVEL_SETS:
+        raise AnalysisError(f"levels {levels!r}; allowed: {list(LEVEL_SETS)}")
+    env_config = {k: v for k, v in agent_env_config.items() if k != "num_envs"}
+    if not env_config.get("num_levels"):
+        if levels == "test":
+            raise AnalysisError(
+                "levels 'test': the agent trained on all levels (num_levels = 0), so no level is unseen"
+            )
+        return env_config
+    if levels == "test":
+        return evaluation_env_config(env_config)
+    return {**env_config, "level_split": "train"}
 
 
 @dataclass
@@ -64,7 +80,7 @@ class EpisodeRecord:
         return int(self.rewards.shape[0])
 
 
-def load_agent(checkpoint: str | Path) -> Agent:
+def load_agent(checkpoint: str | os.PathLike) -> Agent:
     """Loads the learner's module and the config of an RLlib DVEPPO checkpoint.
 
     Raises AnalysisError naming the path for a missing path, a directory that
@@ -73,45 +89,27 @@ def load_agent(checkpoint: str | Path) -> Agent:
     """
     from ray.rllib.core.rl_module.rl_module import RLModule
 
+    from dve_rllib.analysis.checkpoints import read_checkpoint
     from dve_rllib.models.rl_module import ActorCriticRLModule
 
-    path = Path(checkpoint).expanduser().resolve()
-    if not path.exists():
-        raise AnalysisError(f"{path}: no such checkpoint")
-    if not path.is_dir():
-        raise AnalysisError(f"{path}: a checkpoint is a directory, this is a file")
-    module_dir = path / MODULE_SUBDIR
-    ctor_file = path / CTOR_ARGS_FILE
-    if not module_dir.is_dir() or not ctor_file.is_file():
+    info = read_checkpoint(checkpoint)
+    if not info.is_dveppo:
         raise AnalysisError(
-            f"{path}: not an RLlib algorithm checkpoint (expected {MODULE_SUBDIR}/ and "
-            f"{CTOR_ARGS_FILE}; pass a checkpoint_NNNNNN directory of a DVEPPO trial)"
+            f"{info.path}: checkpoint of the wrong kind: a {info.algorithm} checkpoint, not DVEPPO"
         )
-    with ctor_file.open("rb") as handle:
-        ctor = pickle.load(handle)
-    config = _config_dict(ctor)
-    algo_class = getattr(ctor.get("class"), "__name__", str(ctor.get("class")))
-    if "dve_value_head" not in config:
+    if not info.module_dir.is_dir():
         raise AnalysisError(
-            f"{path}: checkpoint of the wrong kind: a {algo_class} checkpoint, not DVEPPO"
+            f"{info.path}: not a single-agent DVEPPO checkpoint: no module at "
+            f"{info.module_dir.relative_to(info.path)}"
         )
-    module = RLModule.from_checkpoint(module_dir)
+    module = RLModule.from_checkpoint(info.module_dir)
     if not isinstance(module, ActorCriticRLModule):
         raise AnalysisError(
-            f"{path}: checkpoint of the wrong kind: its module is {type(module).__name__}, "
+            f"{info.path}: checkpoint of the wrong kind: its module is {type(module).__name__}, "
             "not dve_rllib's ActorCriticRLModule"
         )
     module.eval()
-    return Agent(module=module, config=config, checkpoint=path)
-
-
-def _config_dict(ctor: dict[str, Any]) -> dict[str, Any]:
-    args = ctor.get("ctor_args_and_kwargs", ((), {}))
-    positional, keyword = args
-    config = keyword.get("config", positional[0] if positional else None)
-    if config is None:
-        return {}
-    return config.to_dict() if hasattr(config, "to_dict") else dict(config)
+    return Agent(module=module, config=info.config, checkpoint=info.path)
 
 
 @dataclass
@@ -145,14 +143,14 @@ def play_episodes(
     ``explore`` samples actions from the policy (as in training and in the
     paper's evaluation); False takes the most likely action.
     """
+    import torch
     from ray.rllib.core.columns import Columns
 
     from dve_rllib.envs import ProcgenVectorEnv
     from dve_rllib.models.columns import DVEColumns
 
-    if num_episodes < 1:
-        raise AnalysisError(f"--episodes must be >= 1, got {num_episodes}")
-    num_envs = max(1, min(num_envs, num_episodes))
+    require_positive(num_episodes=num_episodes, num_envs=num_envs)
+    num_envs = min(num_envs, num_episodes)
     quotas = [
         num_episodes // num_envs + (1 if i < num_episodes % num_envs else 0)
         for i in range(num_envs)

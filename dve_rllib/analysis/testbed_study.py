@@ -55,6 +55,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
 
 from dve_rllib import DVEPPOConfig
+from dve_rllib.analysis.outputs import markdown_table
 from dve_rllib.envs.testbed import (
     ExactValues,
     MultiSceneTestbed,
@@ -64,8 +65,7 @@ from dve_rllib.envs.testbed import (
 from dve_rllib.losses import confusion
 from dve_rllib.models.columns import DVEColumns
 from dve_rllib.models.rl_module import ActorCriticRLModule
-
-VARIANTS = ("ppo", "dve", "sparse_dve")
+from dve_rllib.variants import VARIANT_SLUGS, dve_options
 
 # PPO settings of the study, passed to DVEPPOConfig.training(); override any of
 # them through run_study(training=...). Why not RLlib's defaults:
@@ -101,21 +101,14 @@ METRICS = (
 )
 
 
-def dve_options(variant: str, num_heads: int) -> dict[str, Any]:
-    """The ``.dve(...)`` options of a variant; DVE variants get ``num_heads`` = N_b."""
-    if variant == "ppo":
-        return {"value_head": "scalar", "cc_schedule": "off"}
-    if variant == "dve":
-        return {"value_head": "dve", "num_heads": num_heads, "cc_schedule": "off"}
-    if variant == "sparse_dve":
-        return {
-            "value_head": "dve",
-            "num_heads": num_heads,
-            "cc_schedule": "always",
-            "k1": 0.1,
-            "k2": 1.0,
-        }
-    raise ValueError(f"unknown variant {variant!r}; allowed: {list(VARIANTS)}")
+def study_dve_options(variant: str, num_heads: int) -> dict[str, Any]:
+    """The ``.dve(...)`` options of a variant (``dve_rllib.variants``) in the study.
+
+    N_b = ``num_heads`` (the study uses the number of scenes), and Sparse DVE
+    applies L_CC from the start (``cc_schedule="always"``): the testbed has
+    no pre-training phase.
+    """
+    return dve_options(variant, num_heads=num_heads, cc_schedule={"cc_schedule": "always"})
 
 
 def study_config(
@@ -145,7 +138,7 @@ def study_config(
             }
         )
         .debugging(seed=seed)
-        .dve(**dve_options(variant, spec.num_scenes))
+        .dve(**study_dve_options(variant, spec.num_scenes))
     )
 
 
@@ -181,7 +174,9 @@ def critic_outputs(
             out = module.forward_train(batch)
             values = module.compute_values(batch, embeddings=out[Columns.EMBEDDINGS])
             v_hat.append(values[:, -1].double().numpy().reshape(hist.shape[:2]))
-            delta.append(confusion(out[DVEColumns.ALPHA][:, -1]).double().numpy().reshape(hist.shape[:2]))
+            delta.append(
+                confusion(out[DVEColumns.ALPHA][:, -1]).double().numpy().reshape(hist.shape[:2])
+            )
     return v_hat, delta
 
 
@@ -388,7 +383,7 @@ def train_and_measure(
 
 
 def run_study(
-    variants: Iterable[str] = VARIANTS,
+    variants: Iterable[str] = VARIANT_SLUGS,
     seeds: Iterable[int] = (0, 1, 2),
     train_iterations: int = 60,
     *,
@@ -413,7 +408,7 @@ def run_study(
 
     variants, seeds = list(variants), list(seeds)
     for variant in variants:
-        dve_options(variant, 2)  # fail on an unknown variant before anything starts
+        study_dve_options(variant, 2)  # fail on an unknown variant before anything starts
     resolve_testbed_config(env_config)
 
     head = None
@@ -450,10 +445,9 @@ def summary_table(df: pd.DataFrame) -> str:
     Rows in the order of appearance of the variants, then by iteration. The
     std is the sample std (ddof = 1); with a single seed only the mean is shown.
     """
-    header = ["variant", "iteration", "seeds", *METRICS]
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     order = {variant: i for i, variant in enumerate(dict.fromkeys(df["variant"]))}
     ranked = df.assign(_order=df["variant"].map(order)).sort_values(["_order", "iteration"])
+    rows = []
     for (variant, iteration), group in ranked.groupby(["variant", "iteration"], sort=False):
         cells = [str(variant), str(iteration), str(len(group))]
         for metric in METRICS:
@@ -462,5 +456,5 @@ def summary_table(df: pd.DataFrame) -> str:
             if len(values) > 1:
                 cell += f" ± {values.std(ddof=1):.2g}"
             cells.append(cell)
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        rows.append(cells)
+    return markdown_table(["variant", "iteration", "seeds", *METRICS], rows)

@@ -8,7 +8,10 @@ argparse copies the actions of a parent into every child.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
+from typing import Any
 
 from dve_rllib.analysis.errors import AnalysisError
 from dve_rllib.cli.experiment import ExperimentError
@@ -59,6 +62,53 @@ def ray_parent() -> argparse.ArgumentParser:
     return parent
 
 
+def prepare_ray(args: argparse.Namespace) -> None:
+    """Checks the Ray flags before anything starts; keeps a local Ray on 127.0.0.1.
+
+    Call it before Ray is initialised (and before the work is validated, so
+    that a bad flag costs nothing). A local instance, or a cluster joined on a
+    loopback address, gets the loopback environment: otherwise a local node
+    binds to the machine's network address.
+    """
+    from dve_rllib.ray_local import is_loopback_address, loopback_environment
+
+    if args.ray_address is not None and (
+        args.ray_num_cpus is not None or args.ray_num_gpus is not None
+    ):
+        raise UsageError(
+            "--ray-num-cpus/--ray-num-gpus size the local Ray instance; a cluster joined "
+            "with --ray-address has its own resources"
+        )
+    if args.ray_address is None or is_loopback_address(args.ray_address):
+        loopback_environment()
+
+
+def init_ray(args: argparse.Namespace, **init_kwargs: Any) -> None:
+    """Joins the cluster at --ray-address, or starts a new local Ray instance on 127.0.0.1.
+
+    ``address="local"`` matters: a plain ``ray.init()`` silently joins any
+    cluster that ``ray start`` left running on this machine (someone else's).
+    The local instance uses token authentication, Ray's default, named so that
+    Ray does not warn about it; for a joined cluster RAY_AUTH_MODE decides.
+    """
+    import ray
+
+    from dve_rllib.ray_local import LOOPBACK
+
+    if args.ray_address is not None:
+        ray.init(address=args.ray_address, **init_kwargs)
+        return
+    os.environ.setdefault("RAY_AUTH_MODE", "token")
+    ray.init(
+        address="local",
+        num_cpus=args.ray_num_cpus,
+        num_gpus=args.ray_num_gpus,
+        _node_ip_address=LOOPBACK,
+        include_dashboard=False,
+        **init_kwargs,
+    )
+
+
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     value = _int(text)
@@ -80,3 +130,90 @@ def _int(text: str) -> int:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
+# --- analysis commands ---
+# Flags that ``rllib evaluate``, ``rllib results`` and the ``rllib analyze``
+# commands share; each function takes what differs between the commands.
+
+
+def checkpoint_parent(help: str) -> argparse.ArgumentParser:
+    """The ``CHECKPOINT`` positional: an RLlib checkpoint directory."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("checkpoint", type=Path, metavar="CHECKPOINT", help=help)
+    return parent
+
+
+def episodes_parent(default: int) -> argparse.ArgumentParser:
+    """``--episodes N``: how many episodes to play."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=default,
+        metavar="N",
+        help="episodes to play (default %(default)s)",
+    )
+    return parent
+
+
+def level_set_parent(default: str | None, help: str) -> argparse.ArgumentParser:
+    """``--levels {train,test}``: an agent's training levels or the unseen test levels."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("--levels", choices=("train", "test"), default=default, help=help)
+    return parent
+
+
+def num_envs_parent(default: int | None = 8, help: str | None = None) -> argparse.ArgumentParser:
+    """``--num-envs N``: games played in parallel."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--num-envs",
+        type=positive_int,
+        default=default,
+        metavar="N",
+        help=help or "games played in parallel (default %(default)s)",
+    )
+    return parent
+
+
+def deterministic_parent() -> argparse.ArgumentParser:
+    """``--deterministic``: the most likely action instead of a sampled one."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--deterministic", action="store_true", help="greedy actions instead of sampling"
+    )
+    return parent
+
+
+def seed_parent(help: str) -> argparse.ArgumentParser:
+    """``--seed N``: the seed of what a command draws at random (default 0)."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--seed", type=non_negative_int, default=0, metavar="N", help=f"{help} (default 0)"
+    )
+    return parent
+
+
+def out_dir_parent() -> argparse.ArgumentParser:
+    """``--out DIR`` (required): the directory a command writes its files into."""
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="output directory (created if missing)",
+    )
+    return parent
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value

@@ -1,30 +1,17 @@
 """Classic RLlib experiment YAML: parsing, validation and conversion for Ray Tune.
 
-Ray 2.60 deleted the `rllib` CLI and with it the code that read experiment
-files such as::
-
-    plunder-dve:
-      env: procgen_dve
-      run: DVEPPO
-      stop: {num_env_steps_sampled_lifetime: 25000000}
-      checkpoint_config: {checkpoint_frequency: 50, checkpoint_at_end: true}
-      config:
-        lr: {grid_search: [5.0e-4, 2.5e-4]}
-        env_config: {env_name: plunder, num_levels: 500}
-
-This module turns such a file into validated `ExperimentSpec`s and, for each,
-an RLlib `AlgorithmConfig` whose searched values are Ray Tune search spaces.
-Everything that can be wrong with a file is reported here, as one
-`ExperimentError` naming the file, experiment, key, value and what is allowed,
-before Ray is started or anything is written: a typo must not cost a cluster
-start-up or leave an empty results directory behind.
-
-Two layers, so that parsing stays fast and testable without Ray:
-
-* pure Python (`load_yaml`, `parse_experiments`, `deep_merge`,
-  `apply_overrides`, search-space checks, `check_config_keys`);
-* RLlib-aware (`resolve_algorithm`, `check_env`, `ConfigSchema.for_algorithm`,
-  `prepare_experiment`), which import Ray and RLlib inside the functions.
+Turns a file of experiments (``name: {env, run, stop, config, ...}``, the
+format of the `rllib` CLI that Ray 2.60 removed) into validated
+`ExperimentSpec`s and, for each, an RLlib `AlgorithmConfig` whose searched
+values are Tune search spaces. Everything wrong with a file is reported
+before Ray starts or anything is written, as one `ExperimentError` naming
+the file, experiment, key, value and what is allowed. Where Tune, RLlib or
+gymnasium check a value (`tune.CheckpointConfig`, `AlgorithmConfig.validate`,
+`gymnasium.spec`), their check runs and its message is wrapped; checked here
+is what none of them checks: unknown keys (`update_from_dict` sets any key
+as a new attribute), scheduler arguments (`create_scheduler` drops unknown
+ones), value types, search spaces, `1e-4` as a float and duplicate keys.
+Ray, RLlib and gymnasium are imported inside the functions that need them.
 """
 
 from __future__ import annotations
@@ -32,19 +19,23 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import functools
 import importlib
 import inspect
 import json
 import logging
 import os
 import re
+import typing
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import yaml
+
+from dve_rllib.checks import is_int, is_number
 
 if TYPE_CHECKING:
     from ray.rllib.algorithms.algorithm import Algorithm
@@ -84,15 +75,6 @@ LEGACY_CHECKPOINT_KEYS = {
     "keep_checkpoints_num": "num_to_keep",
 }
 
-#: Public fields of `tune.CheckpointConfig` (Ray 2.60) -> what is allowed.
-CHECKPOINT_FIELDS: dict[str, str] = {
-    "checkpoint_frequency": "an integer >= 0",
-    "checkpoint_at_end": "true or false",
-    "num_to_keep": "an integer >= 1 or null",
-    "checkpoint_score_attribute": "a result key or null",
-    "checkpoint_score_order": "'max' or 'min'",
-}
-
 #: Search-space markers inside `config` -> what their argument must be.
 SEARCH_SPACE_KEYS: dict[str, str] = {
     "grid_search": "a non-empty list of values",
@@ -105,25 +87,18 @@ SEARCH_SPACE_KEYS: dict[str, str] = {
 #: Scheduler names people use that Tune's `SCHEDULER_IMPORT` spells otherwise.
 SCHEDULER_ALIASES = {"asha": "async_hyperband"}
 
-#: Old config keys that `AlgorithmConfig.update_from_dict` translates through
-#: `_translate_special_keys`; `ConfigSchema` keeps those the installed RLlib
-#: still translates.
-LEGACY_CONFIG_ALIASES = (
-    "callbacks",
-    "create_env_on_driver",
-    "custom_eval_function",
-    "framework",
-    "input",
-    "lambda",
-    "num_cpus_for_driver",
-    "num_workers",
-)
-
 #: Config keys `update_from_dict` handles itself rather than by `setattr`.
 #: `model_config` is a read-only property there, so it goes through
 #: `AlgorithmConfig.rl_module(model_config=...)` instead (see
 #: `build_algorithm_config`).
 SPECIAL_CONFIG_KEYS = ("multiagent", "model_config")
+
+#: What `dve_rllib.register()` adds to Tune's registry, for suggestions (tested).
+DVE_ALGORITHMS = ("DVEPPO",)
+DVE_ENVS = ("procgen", "dve_testbed")
+
+#: The message of a config key whose value RLlib would silently ignore.
+RETIRED = "is deprecated in this RLlib: its value would be ignored"
 
 
 class ExperimentError(ValueError):
@@ -352,28 +327,29 @@ def validate_stop(stop: Any, where: str) -> dict[str, float]:
                 f"{where}: {key!r} is a mapping; Tune wants flat keys, write nested result "
                 f"keys with '/', e.g. '{key}/{next(iter(value), 'name')}'"
             )
-        if not _is_number(value):
+        if not is_number(value):
             raise ExperimentError(
                 f"{where}: {key!r} is {_describe(value)} {value!r}; stop values must be numbers"
             )
     return dict(stop)
 
 
-def _checkpoint_kwargs(body: dict[str, Any], where: str) -> dict[str, Any]:
+def _checkpoint_kwargs(body: Mapping[str, Any], where: str) -> dict[str, Any]:
     given = body.get("checkpoint_config") or {}
     if not isinstance(given, dict):
         raise ExperimentError(
             f"{where}: 'checkpoint_config' must be {EXPERIMENT_KEYS['checkpoint_config']}, "
             f"got {_describe(given)} {given!r}"
         )
+    fields = checkpoint_fields()
     kwargs = {}
     for key, value in given.items():
-        if key not in CHECKPOINT_FIELDS:
+        if key not in fields:
             raise ExperimentError(
-                f"{where}: unknown checkpoint_config key {key!r}{_suggest(key, CHECKPOINT_FIELDS)}; "
-                f"allowed keys: {', '.join(CHECKPOINT_FIELDS)}"
+                f"{where}: unknown checkpoint_config key {key!r}{_suggest(key, fields)}; "
+                f"allowed keys: {', '.join(fields)}"
             )
-        kwargs[key] = _checkpoint_value(key, value, f"{where}: 'checkpoint_config.{key}'")
+        kwargs[key] = check_checkpoint_field(key, value, f"{where}: 'checkpoint_config.{key}'")
     for legacy, field in LEGACY_CHECKPOINT_KEYS.items():
         if legacy not in body:
             continue
@@ -381,22 +357,53 @@ def _checkpoint_kwargs(body: dict[str, Any], where: str) -> dict[str, Any]:
             raise ExperimentError(
                 f"{where}: both '{legacy}' and 'checkpoint_config.{field}' are set; give one"
             )
-        kwargs[field] = _checkpoint_value(field, body[legacy], f"{where}: '{legacy}'")
+        kwargs[field] = check_checkpoint_field(field, body[legacy], f"{where}: '{legacy}'")
     return kwargs
 
 
-def _checkpoint_value(field: str, value: Any, where: str) -> Any:
-    allowed = CHECKPOINT_FIELDS[field]
-    ok = {
-        "checkpoint_frequency": _is_int(value) and value >= 0,
-        "checkpoint_at_end": isinstance(value, bool),
-        "num_to_keep": value is None or (_is_int(value) and value >= 1),
-        "checkpoint_score_attribute": value is None or isinstance(value, str),
-        "checkpoint_score_order": value in ("max", "min"),
-    }[field]
-    if not ok:
+@functools.cache
+def checkpoint_fields() -> dict[str, tuple[type, ...]]:
+    """The public fields of `tune.CheckpointConfig` -> the types they take (None: NoneType)."""
+    from ray.tune import CheckpointConfig
+
+    hints = typing.get_type_hints(CheckpointConfig)
+    return {
+        field.name: typing.get_args(hints[field.name]) or (hints[field.name],)
+        for field in dataclasses.fields(CheckpointConfig)
+        if not field.name.startswith("_")
+    }
+
+
+def check_checkpoint_field(field: str, value: Any, where: str) -> Any:
+    """Checks one `tune.CheckpointConfig` field: its annotated type, then Tune's own checks.
+
+    Tune checks ranges and choices (`num_to_keep` >= 1, `checkpoint_score_order`
+    max or min) but not types: `checkpoint_at_end: "yes"` would pass as true.
+    """
+    from ray.tune import CheckpointConfig
+
+    types = checkpoint_fields()[field]
+    if not any(_has_type(value, t) for t in types):
+        allowed = " or ".join(_TYPE_WORDS.get(t, t.__name__) for t in types)
         raise ExperimentError(f"{where} is {_describe(value)} {value!r}; must be {allowed}")
+    try:
+        CheckpointConfig(**{field: value})
+    except (ValueError, TypeError) as err:
+        raise ExperimentError(
+            f"{where} is {_describe(value)} {value!r}; {_first_line(err)}"
+        ) from None
     return value
+
+
+_TYPE_WORDS = {bool: "true or false", int: "an integer", str: "a string", type(None): "null"}
+
+
+def _has_type(value: Any, expected: type) -> bool:
+    if expected is int:
+        return is_int(value)
+    if expected is type(None):
+        return value is None
+    return isinstance(value, expected)
 
 
 def _scheduler(value: Any, where: str) -> tuple[str, dict[str, Any]] | None:
@@ -420,7 +427,7 @@ def _scheduler(value: Any, where: str) -> tuple[str, dict[str, Any]] | None:
 
 def _int_key(body: dict[str, Any], key: str, where: str, *, default: int, minimum: int) -> int:
     value = body.get(key, default)
-    if not _is_int(value) or value < minimum:
+    if not is_int(value) or value < minimum:
         raise ExperimentError(
             f"{where}: '{key}' is {_describe(value)} {value!r}; must be {EXPERIMENT_KEYS[key]}"
         )
@@ -475,9 +482,25 @@ def apply_overrides(
     stop: Mapping[str, Any] | None = None,
     config: Mapping[str, Any] | None = None,
     storage_path: str | None = None,
+    experiment_keys: Mapping[str, Any] | None = None,
 ) -> ExperimentSpec:
-    """Applies --stop (replaces), --config (deep-merged) and --storage-path."""
+    """Applies --stop (replaces), --config (deep-merged), --storage-path and the
+    `experiment_keys` of the command line (checkpoint_freq, checkpoint_at_end,
+    keep_checkpoints_num, num_samples: checked like the file's, and replacing
+    the file's values, in checkpoint_config too).
+    """
     changes: dict[str, Any] = {}
+    keys = dict(experiment_keys or {})
+    if "num_samples" in keys:
+        changes["num_samples"] = _int_key(keys, "num_samples", "command line", default=1, minimum=1)
+    checkpoint = dict(spec.checkpoint)
+    for legacy, field in LEGACY_CHECKPOINT_KEYS.items():
+        if legacy in keys:
+            checkpoint[field] = check_checkpoint_field(
+                field, keys[legacy], f"command line: '{legacy}'"
+            )
+    if checkpoint != spec.checkpoint:
+        changes["checkpoint"] = checkpoint
     if stop is not None:
         changes["stop"] = validate_stop(dict(stop), "--stop")
     if config is not None:
@@ -565,8 +588,8 @@ def _valid_search_arg(kind: str, arg: Any) -> bool:
         return False
     low, high = arg
     if kind == "randint":
-        return _is_int(low) and _is_int(high) and low < high
-    if not (_is_number(low) and _is_number(high) and low < high):
+        return is_int(low) and is_int(high) and low < high
+    if not (is_number(low) and is_number(high) and low < high):
         return False
     return kind == "uniform" or low > 0
 
@@ -657,93 +680,114 @@ def searched_keys(param_space: Mapping[str, Any]) -> list[str]:
 
 
 @dataclasses.dataclass(frozen=True)
-class ConfigSchema:
-    """What `update_from_dict` of one algorithm's config accepts.
+class Setting:
+    """What `AlgorithmConfig.update_from_dict` does with one config key.
 
-    `defaults` maps each accepted attribute to its default value (None: any
-    type); `aliases` maps legacy spellings to attributes; `evaluation_keys`
-    are the keyword arguments of `AlgorithmConfig.evaluation()`, through which
-    `update_from_dict` routes every `evaluation_*` key (an `evaluation_*` key
-    missing there is a TypeError, not a silently set attribute); `deprecated`
-    maps names RLlib still knows but no longer uses to its deprecation
-    message (empty for a bare placeholder attribute).
+    `attribute` is the attribute it sets (None: the key is unknown);
+    `default` that attribute's default (None: any type); `problem` says why
+    the key cannot be used (e.g. `RETIRED`), None if it can.
     """
 
-    algorithm: str
-    defaults: Mapping[str, Any]
-    aliases: Mapping[str, str] = dataclasses.field(default_factory=dict)
-    evaluation_keys: frozenset[str] = frozenset()
-    deprecated: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    attribute: str | None
+    default: Any = None
+    problem: str | None = None
+
+
+UNKNOWN = Setting(None)
+
+
+class ConfigSchema:
+    """The config keys of one algorithm, read off its `update_from_dict`.
+
+    `update_from_dict` sets any key it does not handle itself as an
+    attribute, so `lrr: 0.1` becomes a new attribute nothing reads.
+    `setting(key)` asks `update_from_dict` itself, on a throwaway default
+    config: a key is unknown if it creates an attribute the config did not
+    have. `names` are the spellings offered as suggestions.
+    """
+
+    def __init__(self, algorithm: str, lookup: Callable[[str], Setting], names: Iterable[str]):
+        self.algorithm = algorithm
+        self.setting = functools.cache(lookup)
+        self.names = tuple(names)
+
+    @classmethod
+    def from_table(cls, algorithm: str, table: Mapping[str, Setting]) -> ConfigSchema:
+        """A schema with the given settings (every other key unknown)."""
+        names = [k for k, s in table.items() if s.problem is None and not k.startswith("_")]
+        return cls(algorithm, lambda key: table.get(key, UNKNOWN), names)
 
     @classmethod
     def for_algorithm(cls, algo_cls: type[Algorithm]) -> ConfigSchema:
-        """Reads the schema off a default config of `algo_cls` (imports RLlib).
+        """The schema of `algo_cls`'s config (imports RLlib).
 
-        `hasattr(config, key)` alone would also accept method names such as
-        'training', which `update_from_dict` would then overwrite with a value.
-        Accepted are instance attributes, settable properties and the special
-        and legacy keys `update_from_dict` handles itself. Deprecated are
-        attributes still holding RLlib's DEPRECATED_VALUE placeholder (setting
-        one, e.g. the old `sgd_minibatch_size`, is silently ignored) and
-        properties whose getter raises RLlib's deprecation error.
+        The keys of `to_dict()`, the classic config dict, are the documented
+        spellings. `evaluation_*` keys all go to `evaluation()`, which takes
+        only its parameters. RLlib marks retired settings with a placeholder
+        default (setting PPO's old `sgd_minibatch_size` is silently ignored).
         """
-        from ray._common.deprecation import DEPRECATED_VALUE
-
         default = algo_cls.get_default_config()
-        defaults: dict[str, Any] = {
-            k: v for k, v in vars(default).items() if k not in ("algo_class", "_is_frozen")
-        }
-        deprecated = {
-            k: ""
-            for k, v in defaults.items()
-            if type(v) is type(DEPRECATED_VALUE) and v == DEPRECATED_VALUE
-        }
-        # Renamed settings: RLlib's getters raise only the first time in a
-        # process (log_once), their setters every time, so ask the setters
-        # (on a throwaway config, with the value the getter gave).
-        probe = algo_cls.get_default_config()
-        for klass in type(default).__mro__:
-            for name, attr in vars(klass).items():
-                if not isinstance(attr, property) or attr.fset is None or name in defaults:
-                    continue
-                try:
-                    defaults[name] = getattr(default, name)
-                except ValueError as err:
-                    defaults[name] = None
-                    deprecated[name] = _first_line(err)
-                    continue
-                try:
-                    setattr(probe, name, defaults[name])
-                except ValueError as err:
-                    defaults[name] = None
-                    deprecated[name] = _first_line(err)
-                except TypeError:
-                    pass
-        for key in SPECIAL_CONFIG_KEYS:
-            defaults[key] = {}
-        aliases = {
-            old: new
-            for old in LEGACY_CONFIG_ALIASES
-            if (new := type(default)._translate_special_keys(old, warn_deprecated=False)) != old
-        }
-        evaluation_keys = frozenset(inspect.signature(type(default).evaluation).parameters) - {
-            "self"
-        }
-        return cls(algo_cls.__name__, defaults, aliases, evaluation_keys, deprecated)
+        documented = default.to_dict()
+        evaluation_keys = set(inspect.signature(type(default).evaluation).parameters) - {"self"}
+        marker = object()
+
+        def lookup(key: str) -> Setting:
+            if key in SPECIAL_CONFIG_KEYS:
+                return Setting(key, {})
+            if key.startswith("evaluation_"):
+                return Setting(key, documented.get(key)) if key in evaluation_keys else UNKNOWN
+            probe = algo_cls.get_default_config()
+            before = set(vars(probe))
+            try:
+                probe.update_from_dict({key: marker})
+            except Exception as err:  # noqa: BLE001 (RLlib's setters raise all sorts)
+                if key in documented:  # a setter that checks its value (env_config, callbacks)
+                    return Setting(key, documented[key])
+                return Setting(key, problem=f"cannot be set: {_first_line(err)}")
+            if set(vars(probe)) - before:
+                return UNKNOWN
+            hits = [name for name, value in vars(probe).items() if value is marker]
+            is_property = isinstance(inspect.getattr_static(probe, key, None), property)
+            attribute = key if is_property or key in hits or not hits else hits[0]
+            try:
+                value = documented[key] if key in documented else getattr(default, attribute)
+            except Exception:  # noqa: BLE001 (a getter RLlib deprecated)
+                value = None
+            if _is_retired(value):
+                return Setting(attribute, problem=RETIRED)
+            return Setting(attribute, value)
+
+        names = [k for k, v in documented.items() if not k.startswith("_") and not _is_retired(v)]
+        # Settings stored as `_name` behind a public property (model_config, ...).
+        names += [
+            k[1:]
+            for k in documented
+            if k.startswith("_")
+            and isinstance(inspect.getattr_static(default, k[1:], None), property)
+        ]
+        return cls(algo_cls.__name__, lookup, names)
 
     def canonical(self, key: str) -> str | None:
         """The attribute `key` sets, or None if the algorithm does not know it."""
-        name = self.aliases.get(key, key)
-        if name.startswith("evaluation_") and self.evaluation_keys:
-            return name if name in self.evaluation_keys else None
-        return name if name in self.defaults else None
+        return self.setting(key).attribute
 
     def suggestions(self, key: str) -> list[str]:
         """Close valid names for an unknown `key`, best first."""
-        names = [
-            k for k in self.defaults if not k.startswith("_") and k not in self.deprecated
-        ] + list(self.aliases)
-        return difflib.get_close_matches(key, names, n=3, cutoff=0.6)
+        return difflib.get_close_matches(key, self.names, n=3, cutoff=0.6)
+
+
+def _is_retired(value: Any) -> bool:
+    """Whether a config default is RLlib's placeholder for a retired setting.
+
+    RLlib has no public name for it: its configs import DEPRECATED_VALUE (-1)
+    from the private `ray._common.deprecation`. Should that move, retired keys
+    (which RLlib silently ignores) would pass here as valid ones.
+    """
+    try:
+        from ray._common.deprecation import DEPRECATED_VALUE
+    except ImportError:
+        return False
+    return type(value) is type(DEPRECATED_VALUE) and value == DEPRECATED_VALUE
 
 
 def check_config_keys(config: Mapping[str, Any], schema: ConfigSchema, where: str) -> None:
@@ -754,31 +798,25 @@ def check_config_keys(config: Mapping[str, Any], schema: ConfigSchema, where: st
     candidate.
     """
     for key, value in config.items():
-        name = schema.canonical(key) if isinstance(key, str) else None
-        if name is None:
-            close = schema.suggestions(key) if isinstance(key, str) else []
-            hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        setting = schema.setting(key) if isinstance(key, str) else UNKNOWN
+        close = schema.suggestions(key) if isinstance(key, str) else []
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        if setting.attribute is None:
             raise ExperimentError(
                 f"{where}: unknown config key {key!r} for {schema.algorithm}{hint} "
                 f"(valid keys are the attributes of {schema.algorithm}'s AlgorithmConfig)"
             )
-        if name in schema.deprecated:
-            close = schema.suggestions(key)
-            hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
-            raise ExperimentError(
-                f"{where}: config key {key!r} is deprecated in this RLlib: "
-                f"{schema.deprecated[name] or 'its value would be ignored'}{hint}"
-            )
-        default = schema.defaults.get(name)
+        if setting.problem is not None:
+            raise ExperimentError(f"{where}: config key {key!r} {setting.problem}{hint}")
         candidates = search_candidates(value) if is_search_space(value) else [value]
         for candidate in candidates:
-            problem = _type_problem(candidate, default)
+            problem = _type_problem(candidate, setting.default)
             if problem:
                 raise ExperimentError(
                     f"{where}: config key {key!r} has value {candidate!r} "
-                    f"({_describe(candidate)}); {problem} (default: {default!r})"
+                    f"({_describe(candidate)}); {problem} (default: {setting.default!r})"
                 )
-        if name == "evaluation_config" and isinstance(value, dict):
+        if key == "evaluation_config" and isinstance(value, dict):
             check_config_keys(value, schema, f"{where}: evaluation_config")
 
 
@@ -794,15 +832,13 @@ def floats_where_floats(config: Mapping[str, Any], schema: ConfigSchema) -> dict
         if is_search_space(value):
             kind, arg = next(iter(value.items()))
             return {kind: [to_float(v) for v in arg] if kind != "randint" else arg}
-        return float(value) if _is_int(value) else value
+        return float(value) if is_int(value) else value
 
     converted = {}
     for key, value in config.items():
-        name = schema.canonical(key)
-        default = schema.defaults.get(name) if name else None
-        if name == "evaluation_config" and isinstance(value, dict):
+        if key == "evaluation_config" and isinstance(value, dict):
             value = floats_where_floats(value, schema)
-        elif isinstance(default, float):
+        elif isinstance(schema.setting(key).default, float):
             value = to_float(value)
         converted[key] = value
     return converted
@@ -819,12 +855,12 @@ def _type_problem(value: Any, default: Any) -> str | None:
         return None
     if isinstance(default, bool):
         return None if isinstance(value, bool) else "must be true or false"
-    if _is_number(default):
-        if _is_number(value) or isinstance(value, list) or value == "auto":
+    if is_number(default):
+        if is_number(value) or isinstance(value, list) or value == "auto":
             return None
         return "must be a number"
     if isinstance(default, str):
-        return None if isinstance(value, str) or _is_number(value) else "must be a string"
+        return None if isinstance(value, str) or is_number(value) else "must be a string"
     if isinstance(default, dict):
         return None if isinstance(value, dict) else "must be a mapping"
     if isinstance(default, list | tuple):
@@ -842,18 +878,17 @@ def resolve_algorithm(run: str, where: str) -> type[Algorithm]:
     from ray.rllib.algorithms.algorithm import Algorithm
     from ray.rllib.algorithms.registry import ALGORITHMS
     from ray.tune.error import TuneError
-    from ray.tune.registry import TRAINABLE_CLASS, get_trainable_cls
+    from ray.tune.registry import get_trainable_cls
 
     import dve_rllib
 
-    # Registered at import, but a ray.shutdown() in this process since then
-    # (tests, notebooks) empties Tune's registry: register again (idempotent).
     dve_rllib.register()
     try:
         algo_cls = get_trainable_cls(run)
     except TuneError:
-        known = sorted(set(ALGORITHMS) | _registered_names(TRAINABLE_CLASS))
-        known = [k for k in known if not k.startswith("__")]
+        known = sorted(
+            {*ALGORITHMS, *DVE_ALGORITHMS} - {k for k in ALGORITHMS if k.startswith("_")}
+        )
         close = difflib.get_close_matches(run, known, n=3, cutoff=0.5)
         hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
         raise ExperimentError(
@@ -869,15 +904,17 @@ def resolve_algorithm(run: str, where: str) -> type[Algorithm]:
 def check_env(env: str, where: str) -> None:
     """Checks that RLlib's env runners can make `env` from its name.
 
-    They look the name up in Tune's registry (`tune.register_env`), else
-    hand it to `gymnasium.make_vec`, which also accepts 'module:EnvId' and
-    version-less ids.
+    They take the creator registered with Tune (`tune.register_env`), else
+    hand the name to gymnasium, which also accepts 'module:EnvId' (importing
+    the module) and a version-less id (its latest version).
     """
     import gymnasium
     from gymnasium.envs.registration import find_highest_version, parse_env_id
-    from ray.tune.registry import ENV_CREATOR, _global_registry
 
-    if _global_registry.contains(ENV_CREATOR, env):
+    import dve_rllib
+
+    dve_rllib.register()
+    if tune_env_creator(env) is not None:
         return
     module, _, env_id = env.rpartition(":")
     if module:
@@ -887,30 +924,40 @@ def check_env(env: str, where: str) -> None:
             raise ExperimentError(
                 f"{where}: 'env: {env}': cannot import module {module!r} ({err})"
             ) from None
-    if env_id in gymnasium.envs.registry:
-        return
     try:
-        namespace, name, version = parse_env_id(env_id)
-    except gymnasium.error.Error:
-        pass
-    else:
-        if version is None and find_highest_version(namespace, name) is not None:
-            return
-    known = sorted(_registered_names(ENV_CREATOR)) + list(gymnasium.envs.registry)
-    close = difflib.get_close_matches(env_id, known, n=3, cutoff=0.6)
+        gymnasium.spec(env_id)
+        return
+    except gymnasium.error.Error as err:
+        problem = str(err).rstrip(".")
+        try:
+            namespace, name, version = parse_env_id(env_id)
+        except gymnasium.error.Error:
+            pass
+        else:
+            if version is None and find_highest_version(namespace, name) is not None:
+                return
+    close = difflib.get_close_matches(env_id, DVE_ENVS, n=2, cutoff=0.6)
     hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
     raise ExperimentError(
-        f"{where}: unknown environment 'env: {env}'{hint} It must be registered with "
-        "ray.tune.registry.register_env or be a gymnasium id (optionally 'module:EnvId')"
+        f"{where}: unknown environment 'env: {env}'{hint} (gymnasium: {problem}.) It must be "
+        "registered with ray.tune.register_env (as dve_rllib registers "
+        f"{' and '.join(DVE_ENVS)}) or be a gymnasium id, optionally 'module:EnvId'"
     )
 
 
-def _registered_names(category: str) -> set[str]:
-    """Names registered with Tune before `ray.init` (only used for suggestions)."""
-    from ray.tune.registry import _global_registry
+def tune_env_creator(name: str) -> Callable[..., Any] | None:
+    """The env creator registered with Tune under `name`, or None.
 
-    pending = getattr(_global_registry, "_to_flush", {})
-    return {key for cat, key in pending if cat == category}
+    Tune has no public lookup. RLlib's env runners make exactly these calls
+    on `ray.tune.registry._global_registry` to choose between a registered
+    creator and gymnasium, so this mirrors them; if Ray renames the registry,
+    this is the one place to change.
+    """
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    if not _global_registry.contains(ENV_CREATOR, name):
+        return None
+    return _global_registry.get(ENV_CREATOR, name)
 
 
 def build_algorithm_config(
@@ -1083,14 +1130,6 @@ def _first_line(err: BaseException) -> str:
 # --------------------------------------------------------------------------
 # Small helpers
 # --------------------------------------------------------------------------
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def _describe(value: Any) -> str:

@@ -1,8 +1,8 @@
-"""`rllib results`: Table 1 and learning curves from Tune trial dirs, without Ray.
+"""Table 1 and learning curves from Tune trial dirs (``dve_rllib.analysis.results``), without Ray.
 
-Most tests build trial dirs with ``result_rows``/``write_trial``, which write
-params.json and result.json in the layout RLlib 2.60 + Tune write them
-(checked against a real, trimmed trial in ``data/`` by
+Most tests build trial dirs with the generators of ``tests/analysis/synthetic.py``,
+which write params.json and result.json in the layout RLlib 2.60 + Tune write
+them (checked against a real, trimmed trial in ``data/`` by
 ``test_the_generator_writes_the_real_format``): in particular the evaluation
 block is repeated unchanged in the row after an evaluation and is NaN after
 that, with non-cumulative "lifetime" counters.
@@ -10,7 +10,6 @@ that, with non-cumulative "lifetime" counters.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -21,207 +20,29 @@ import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
+from ray.tune.utils import flatten_dict
 
 from dve_rllib.analysis import AnalysisError
 from dve_rllib.analysis import results as R
-
-REAL_TRIAL = (
-    Path(__file__).parent
-    / "data"
-    / "coinrun-short"
-    / "DVEPPO_procgen_7ff75_00000_0_2026-12-14_18-52-24"
+from tests.analysis.synthetic import (
+    PNG_SIGNATURE,
+    REAL_TRIAL,
+    make_params,
+    result_rows,
+    run_trial,
+    write_paper_runs,
+    write_trial,
 )
-STEPS_PER_ITERATION = 1000
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-# --------------------------------------------------------------------------- generator
-
-
-def make_params(
-    game: str = "coinrun",
-    head: str = "dve",
-    schedule: str = "always",
-    seed: int | None = None,
-    **extra: Any,
-) -> dict[str, Any]:
-    """A DVEPPO params.json, nested as Tune writes it (a subset of the ~300 keys)."""
-    env_config = {
-        "env_name": game,
-        "distribution_mode": "easy",
-        "num_levels": 500,
-        "start_level": 0,
-        "level_split": "train",
-    }
-    params = {
-        "env": "procgen",
-        "env_config": env_config,
-        "evaluation_config": {"env_config": {**env_config, "level_split": "test"}},
-        "evaluation_interval": 2,
-        "dve_value_head": head,
-        "dve_num_heads": 3,
-        "dve_cc_schedule": schedule,
-        "dve_k1": 0.1,
-        "dve_k2": 1.0,
-        "seed": seed,
-    }
-    params.update(extra)
-    return params
-
-
-def _episode_block(
-    reward: float,
-    length: float,
-    episodes: int,
-    episodes_lifetime: float,
-    steps: int,
-    steps_lifetime: float,
-    weights_seq_no: float,
-) -> dict[str, Any]:
-    """An env_runners block as RLlib 2.60 writes it (every episode with this reward and length)."""
-    return {
-        "episode_return_mean": reward,
-        "episode_return_min": reward,
-        "episode_return_max": reward,
-        "episode_len_mean": length,
-        "episode_len_min": length,
-        "episode_len_max": length,
-        "agent_episode_return_mean": {"default_agent": reward},
-        "module_episode_return_mean": {"default_policy": reward},
-        "num_episodes": episodes,
-        "num_episodes_lifetime": episodes_lifetime,
-        "num_env_steps_sampled": steps,
-        "num_env_steps_sampled_lifetime": steps_lifetime,
-        "weights_seq_no": weights_seq_no,
-    }
-
-
-def _eval_block(iteration: int, reward: float, length: float) -> dict[str, Any]:
-    # num_episodes_lifetime is not cumulative over evaluations (as in RLlib 2.60).
-    return _episode_block(
-        reward, length, 10, 10.0, int(10 * length), float(10 * length), float(iteration)
-    )
-
-
-def _nan_block(last: dict[str, Any]) -> dict[str, Any]:
-    """The placeholder RLlib reports between evaluations: NaN, except the lifetime counters."""
-    return {
-        key: value
-        if key.endswith("_lifetime")
-        else {k: math.nan for k in value}
-        if isinstance(value, dict)
-        else math.nan
-        for key, value in last.items()
-    }
-
-
-def result_rows(
-    train: list[tuple[float, float]],
-    evals: dict[int, tuple[float, float]] | None = None,
-    params: dict[str, Any] | None = None,
-) -> list[dict[str, Any]]:
-    """Result rows: iteration i (1-based) reports train[i-1] = (return, length) and evals[i]."""
-    evals = evals or {}
-    params = params or make_params()
-    rows, episodes, last_eval, stale = [], 0, None, False
-    for iteration, (reward, length) in enumerate(train, 1):
-        episodes += 2
-        steps = iteration * STEPS_PER_ITERATION
-        row: dict[str, Any] = {
-            "env_runners": _episode_block(
-                reward,
-                length,
-                2,
-                float(episodes),
-                STEPS_PER_ITERATION,
-                float(steps),
-                float(iteration - 1),
-            ),
-            "num_env_steps_sampled_lifetime": float(steps),
-            "dve": {"cc_active": 1.0, "cc_switch_env_step": 0, "env_steps": steps},
-            "done": iteration == len(train),
-            "training_iteration": iteration,
-            "trial_id": "abcde_00000",
-            "timestamp": 1797274354 + iteration,
-            "time_total_s": 10.0 * iteration,
-            "config": params,
-        }
-        if iteration in evals:
-            last_eval, stale = _eval_block(iteration, *evals[iteration]), True
-            row["evaluation"] = {
-                "env_runners": last_eval,
-                "num_healthy_workers": 0,
-                "actor_manager_num_outstanding_async_reqs": 0,
-                "num_remote_worker_restarts": 0,
-                "num_env_runners_dropped_lifetime": 0,
-            }
-        elif last_eval is not None:
-            # The row after an evaluation repeats it; later rows hold NaN.
-            row["evaluation"] = {"env_runners": last_eval if stale else _nan_block(last_eval)}
-            stale = False
-        rows.append(row)
-    return rows
-
-
-def write_trial(
-    parent: Path,
-    name: str,
-    params: dict[str, Any],
-    rows: list[dict[str, Any]],
-) -> Path:
-    """A Tune trial dir: params.json and result.json (one JSON object per line, NaN literal)."""
-    trial = parent / name
-    trial.mkdir(parents=True)
-    (trial / "params.json").write_text(json.dumps(params, indent=2))
-    (trial / "result.json").write_text("".join(json.dumps(row) + "\n" for row in rows))
-    return trial
-
-
-def run_trial(
-    parent: Path,
-    name: str,
-    params: dict[str, Any],
-    final_test: tuple[float, float],
-    iterations: int = 4,
-) -> Path:
-    """A trial whose last evaluation (at its last iteration) reports final_test = (return, length).
-
-    The earlier evaluation (iteration 2) and the training levels report other
-    numbers, so a table that reads the wrong report or level set shows it.
-    """
-    rows = result_rows(
-        train=[(100.0, 1.0)] * iterations,
-        evals={2: (-50.0, 7.0), iterations: final_test},
-        params=params,
-    )
-    return write_trial(parent, name, params, rows)
 
 
 @pytest.fixture
 def paper_runs(tmp_path: Path) -> Path:
-    """An experiment storage dir: coinrun and plunder (3 variants), bigfish (PPO only)."""
-    storage = tmp_path / "storage"
-    cells = {
-        # (game, head, schedule): [(seed, final (return, length)), ...]
-        ("coinrun", "scalar", "off"): [(0, (5.0, 200.0)), (1, (7.0, 100.0))],
-        ("coinrun", "dve", "off"): [(0, (8.0, 100.0)), (1, (8.0, 200.0))],
-        ("coinrun", "dve", "always"): [(0, (9.0, 50.0))],
-        ("plunder", "scalar", "off"): [(None, (10.0, 1000.0)), (None, (12.0, 1000.0))],
-        ("plunder", "dve", "off"): [(0, (20.0, 500.0)), (1, (16.0, 500.0))],
-        ("plunder", "dve", "after"): [(0, (18.0, 300.0)), (1, (18.0, 300.0))],
-        ("bigfish", "scalar", "off"): [(0, (3.0, 100.0))],
-    }
-    for (game, head, schedule), runs in cells.items():
-        experiment = storage / f"{game}-{head}-{schedule}"
-        for index, (seed, final) in enumerate(runs):
-            params = make_params(game, head, schedule, seed)
-            run_trial(experiment, f"DVEPPO_procgen_{index:05d}", params, final)
-        (experiment / "experiment_state-2026-12-14.json").write_text("{}")
-    return storage
+    return write_paper_runs(tmp_path)
 
 
 def _flat_keys(row: dict[str, Any]) -> set[str]:
     row = {k: v for k, v in row.items() if k != "config"}
-    return set(R._flatten(row))
+    return set(flatten_dict(row, delimiter="/"))
 
 
 # --------------------------------------------------------------------------- format
@@ -447,7 +268,7 @@ def test_table1_warns_about_runs_that_are_not_comparable(tmp_path):
     messages = "\n".join(str(w.message) for w in record)
     assert "climber Sparse DVE: pooling runs with different dve_k1" in messages
     assert "runs of unequal length (2,000 to 4,000 env steps" in messages
-    assert f"{tmp_path / 'c'}: only 1 test-level report(s), fewer than --last 2" in messages
+    assert f"{tmp_path / 'c'}: only 1 test-level report(s), fewer than last_k = 2" in messages
     assert f"{tmp_path / 'd'}: its evaluation did not play the unseen test levels" in messages
 
 
@@ -618,84 +439,3 @@ def test_a_failed_write_leaves_the_existing_table(paper_runs, tmp_path, monkeypa
     with pytest.raises(KeyError):  # a table that cannot be rendered: nothing is written
         R.write_table(table.drop(columns="levels"), out)
     assert (out / "table1.md").read_text() == "the good old table\n"
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rllib")
-    R.register_cli(parser.add_subparsers(dest="command", required=True))
-    return parser
-
-
-def test_the_command_writes_everything_and_prints_the_table(paper_runs, tmp_path, capsys):
-    out = tmp_path / "out"
-    args = _parser().parse_args(["results", str(paper_runs), "--out", str(out), "--last", "1"])
-    assert (args.levels, args.last, args.skip_incomplete) == ("test", 1, False)
-    assert args.func(args) == 0
-    stdout = capsys.readouterr().out
-    assert "reading 12 trial directories" in stdout
-    assert "loaded 12 trials: coinrun: PPO x2, DVE x2, Sparse DVE x1; plunder: PPO x2" in stdout
-    assert "| Class 1 | CoinRun | 6.00 ± 1.41 |" in stdout
-    for name in ("table1.md", "table1.csv", "curves_coinrun.png", "curves_bigfish.png"):
-        assert f"  {out / name}\n" in stdout
-        assert (out / name).stat().st_size > 0
-
-
-def test_the_command_defaults_and_validates_its_options(capsys):
-    args = _parser().parse_args(["results", "a", "b", "--out", "o"])
-    assert (args.paths, args.levels, args.last) == (["a", "b"], "test", R.DEFAULT_LAST_K)
-    assert args.func is R.run
-    for argv in (
-        ["results", "a", "--out", "o", "--last", "0"],
-        ["results", "a", "--out", "o", "--last", "x"],
-        ["results", "a", "--out", "o", "--levels", "unseen"],
-        ["results", "a"],  # no --out
-        ["results", "--out", "o"],  # no PATH
-    ):
-        with pytest.raises(SystemExit) as exit_info:
-            _parser().parse_args(argv)
-        assert exit_info.value.code == 2
-    assert "must be an integer >= 1" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        _parser().parse_args(["results", "--help"])
-    help_text = capsys.readouterr().out
-    assert "--skip-incomplete" in help_text and "--levels {test,train}" in help_text
-
-
-def test_the_command_skips_incomplete_runs_only_when_asked(paper_runs, tmp_path, capsys):
-    never_evaluated = write_trial(
-        paper_runs / "late", "t", make_params("jumper", seed=0), result_rows([(1, 1)])
-    )
-    out = tmp_path / "out"
-    argv = ["results", str(paper_runs), "--out", str(out), "--last", "1"]
-    with pytest.raises(AnalysisError, match=f"{never_evaluated.resolve()}: never reported"):
-        R.run(_parser().parse_args(argv))
-    assert not out.exists()
-    assert R.run(_parser().parse_args([*argv, "--skip-incomplete"])) == 0
-    captured = capsys.readouterr()
-    assert f"rllib: warning: skipped: {never_evaluated.resolve()}: never reported" in captured.err
-    assert "loaded 12 trials" in captured.out and "Jumper" not in (out / "table1.md").read_text()
-
-
-def test_the_command_refuses_when_every_run_is_skipped(tmp_path, capsys):
-    write_trial(tmp_path / "exp", "t", make_params(), result_rows([(1, 1)]))
-    (tmp_path / "exp" / "empty").mkdir()
-    (tmp_path / "exp" / "empty" / "params.json").write_text(json.dumps(make_params(seed=1)))
-    (tmp_path / "exp" / "empty" / "result.json").write_text("")  # started, never reported
-    args = _parser().parse_args(
-        ["results", str(tmp_path / "exp"), "--out", str(tmp_path / "o"), "--skip-incomplete"]
-    )
-    with pytest.raises(AnalysisError, match=f"{tmp_path / 'exp'}: no complete trial"):
-        R.run(args)
-    err = capsys.readouterr().err
-    assert f"rllib: warning: skipped: {tmp_path / 'exp/empty/result.json'}: no result rows" in err
-
-
-def test_the_command_refuses_an_output_file(paper_runs, tmp_path):
-    target = tmp_path / "table.md"
-    target.write_text("x")
-    args = _parser().parse_args(["results", str(paper_runs), "--out", str(target)])
-    with pytest.raises(AnalysisError, match=f"{target}: output path exists"):
-        R.run(args)

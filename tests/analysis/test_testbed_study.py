@@ -13,7 +13,6 @@ from ray.rllib.core.columns import Columns
 from dve_rllib.analysis.testbed_study import (
     METRICS,
     critic_outputs,
-    dve_options,
     evaluate_agent,
     module_log_prob_fn,
     module_policy_fn,
@@ -21,6 +20,7 @@ from dve_rllib.analysis.testbed_study import (
     on_policy_mean,
     pg_gradient_variance,
     run_study,
+    study_dve_options,
     summary_table,
     train_and_measure,
     value_prediction_error,
@@ -195,11 +195,21 @@ def test_evaluate_agent_on_an_untrained_scalar_critic():
 
 
 def test_variants_map_to_the_dve_options():
-    assert dve_options("ppo", 3) == {"value_head": "scalar", "cc_schedule": "off"}
-    assert dve_options("dve", 4)["num_heads"] == 4
-    assert dve_options("sparse_dve", 3)["cc_schedule"] == "always"
+    assert study_dve_options("ppo", 3) == {"value_head": "scalar", "cc_schedule": "off"}
+    assert study_dve_options("dve", 4) == {
+        "value_head": "dve",
+        "num_heads": 4,
+        "cc_schedule": "off",
+    }
+    assert study_dve_options("sparse_dve", 3) == {
+        "value_head": "dve",
+        "num_heads": 3,
+        "cc_schedule": "always",
+        "k1": 0.1,
+        "k2": 1.0,
+    }
     with pytest.raises(ValueError, match="'a2c'"):
-        dve_options("a2c", 3)
+        study_dve_options("a2c", 3)
 
 
 def test_run_study_rejects_bad_input_before_starting_anything():

@@ -1,9 +1,10 @@
 """Unit tests of experiment-file parsing and validation (dve_rllib.cli.experiment).
 
-Nothing here starts Ray. Most tests are pure Python; a few import ray.tune
-for its search-space classes, and those named `*ppo*` import RLlib to check
-the schema read off PPOConfig and the AlgorithmConfig handed to Tune, since
-both depend on the installed RLlib.
+Nothing here starts Ray. Parsing imports ray.tune (checkpoint_config is
+checked by `tune.CheckpointConfig`); the tests of config keys use a hand-made
+schema, and those named `*ppo*` import RLlib to check the schema read off
+PPOConfig and the AlgorithmConfig handed to Tune, since both depend on the
+installed RLlib.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from dve_rllib.cli import experiment as exp
-from dve_rllib.cli.experiment import ConfigSchema, ExperimentError, ExperimentSpec
+from dve_rllib.cli.experiment import ConfigSchema, ExperimentError, ExperimentSpec, Setting
 
 SOURCE = "x.yaml"
 
@@ -316,6 +317,61 @@ def test_apply_overrides_errors(kwargs: dict, expected: str) -> None:
     assert expected in error_of(exp.apply_overrides, parse(minimal()), **kwargs)
 
 
+def test_apply_overrides_experiment_keys_replace_the_files() -> None:
+    spec = parse(
+        minimal(checkpoint_config={"checkpoint_frequency": 50, "num_to_keep": 5}, num_samples=2)
+    )
+    new = exp.apply_overrides(
+        spec,
+        experiment_keys={
+            "checkpoint_freq": 5,
+            "checkpoint_at_end": False,
+            "keep_checkpoints_num": 2,
+            "num_samples": 3,
+        },
+    )
+    assert new.checkpoint == {
+        "checkpoint_frequency": 5,
+        "num_to_keep": 2,
+        "checkpoint_at_end": False,
+    }
+    assert new.num_samples == 3
+    assert spec.checkpoint == {"checkpoint_frequency": 50, "num_to_keep": 5}
+    assert exp.apply_overrides(spec, experiment_keys={}) == spec
+
+
+@pytest.mark.parametrize(
+    ("keys", "expected"),
+    [
+        (
+            {"keep_checkpoints_num": 0},
+            "command line: 'keep_checkpoints_num' is a number 0; Received invalid num_to_keep",
+        ),
+        ({"checkpoint_freq": -1}, "'checkpoint_freq' is a number -1; checkpoint_frequency must"),
+        ({"checkpoint_at_end": "yes"}, "'checkpoint_at_end' is a string 'yes'; must be true or"),
+        ({"num_samples": 0}, "command line: 'num_samples' is a number 0; must be an integer >= 1"),
+    ],
+)
+def test_apply_overrides_experiment_keys_are_checked_like_the_files(
+    keys: dict, expected: str
+) -> None:
+    assert expected in error_of(exp.apply_overrides, parse(minimal()), experiment_keys=keys)
+
+
+def test_checkpoint_fields_are_tunes() -> None:
+    import dataclasses
+
+    from ray import tune
+
+    public = [f.name for f in dataclasses.fields(tune.CheckpointConfig) if f.name[0] != "_"]
+    assert list(exp.checkpoint_fields()) == public
+    assert exp.checkpoint_fields()["checkpoint_at_end"] == (bool, type(None))
+    # A choice Tune checks itself, its message wrapped with the key and value:
+    message = error_of(parse, minimal(checkpoint_config={"checkpoint_score_order": "up"}))
+    assert "'checkpoint_config.checkpoint_score_order' is a string 'up'; " in message
+    assert 'checkpoint_score_order must be either "max" or "min"' in message
+
+
 def test_resolve_storage_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     assert exp.resolve_storage_path("results") == str(tmp_path / "results")
@@ -428,27 +484,28 @@ def test_searched_keys() -> None:
 # Config keys and types (with a hand-made schema)
 # --------------------------------------------------------------------------
 
-SCHEMA = ConfigSchema(
-    algorithm="Algo",
-    defaults={
-        "lr": 5e-5,
-        "num_env_runners": 0,
-        "explore": True,
-        "framework_str": "torch",
-        "rollout_fragment_length": "auto",
-        "env_config": {},
-        "model_config": {},
-        "evaluation_config": None,
-        "evaluation_interval": None,
-        "evaluation_num_episodes": 10,
-        "seed": None,
-        "lambda_": 1.0,
-        "num_rollout_workers": None,
-        "sgd_minibatch_size": -1,
+S = Setting
+SCHEMA = ConfigSchema.from_table(
+    "Algo",
+    {
+        "lr": S("lr", 5e-5),
+        "num_env_runners": S("num_env_runners", 0),
+        "explore": S("explore", True),
+        "framework": S("framework_str", "torch"),
+        "framework_str": S("framework_str", "torch"),
+        "rollout_fragment_length": S("rollout_fragment_length", "auto"),
+        "env_config": S("env_config", {}),
+        "model_config": S("model_config", {}),
+        "evaluation_config": S("evaluation_config", None),
+        "evaluation_interval": S("evaluation_interval", None),
+        "seed": S("seed", None),
+        "lambda": S("lambda_", 1.0),
+        "lambda_": S("lambda_", 1.0),
+        "num_rollout_workers": S(
+            "num_rollout_workers", problem="cannot be set: use num_env_runners"
+        ),
+        "sgd_minibatch_size": S("sgd_minibatch_size", problem=exp.RETIRED),
     },
-    aliases={"framework": "framework_str", "lambda": "lambda_"},
-    evaluation_keys=frozenset({"evaluation_config", "evaluation_interval"}),
-    deprecated={"num_rollout_workers": "", "sgd_minibatch_size": ""},
 )
 
 
@@ -559,11 +616,18 @@ def test_ppo_schema_reads_update_from_dict_rules(ppo_schema: ConfigSchema) -> No
     assert canonical("training") is None and canonical("validate") is None
     # In vars() but not an evaluation() argument: update_from_dict raises TypeError.
     assert canonical("evaluation_num_episodes") is None
-    assert "Use `AlgorithmConfig.num_env_runners`" in ppo_schema.deprecated["num_rollout_workers"]
-    assert ppo_schema.deprecated["sgd_minibatch_size"] == ""
+    # A renamed setting whose setter raises, and a retired one RLlib would ignore:
+    renamed = ppo_schema.setting("num_rollout_workers").problem
+    assert "Use `AlgorithmConfig.num_env_runners`" in renamed
+    assert ppo_schema.setting("sgd_minibatch_size").problem == exp.RETIRED
     assert ppo_schema.suggestions("minibatch_sise")[0] == "minibatch_size"
     assert "sgd_minibatch_size" not in ppo_schema.suggestions("minibatch_sise")
-    assert ppo_schema.defaults["train_batch_size_per_learner"] == 4000
+    # A property (its value stored as _train_batch_size_per_learner):
+    assert ppo_schema.setting("train_batch_size_per_learner").default == 4000
+    assert "train_batch_size_per_learner" in ppo_schema.suggestions("train_batch_size_per_lerner")
+    # Keys whose update_from_dict setter refuses a placeholder are still known:
+    assert ppo_schema.canonical("env_config") == "env_config"
+    assert ppo_schema.canonical("callbacks") == "callbacks"
 
 
 @pytest.mark.parametrize(
@@ -649,7 +713,16 @@ def test_ppo_prepare_experiment(tmp_path: Path) -> None:
     ("body", "expected"),
     [
         (minimal(run="PPOO"), "unknown algorithm 'run: PPOO'; did you mean 'PPO'"),
-        (minimal(env="CartPol-v1"), "unknown environment 'env: CartPol-v1'; did you mean"),
+        (
+            minimal(env="CartPol-v1"),
+            "unknown environment 'env: CartPol-v1' (gymnasium: Environment `CartPol` doesn't "
+            "exist. Did you mean: `CartPole`?",
+        ),
+        (minimal(env="procgn"), "unknown environment 'env: procgn'; did you mean 'procgen'?"),
+        (
+            minimal(env="CartPole-v9"),
+            "It provides versioned environments: [ `v0`, `v1` ]",
+        ),
         (minimal(env="no_such_module:Env-v0"), "cannot import module 'no_such_module'"),
         (
             minimal(config={"entropy_coeff": -1}),
@@ -678,6 +751,19 @@ def test_ppo_prepare_experiment(tmp_path: Path) -> None:
 def test_ppo_prepare_experiment_errors(body: dict, expected: str) -> None:
     message = error_of(exp.prepare_experiment, parse(body))
     assert message.startswith("x.yaml: experiment 'exp': ") and expected in message
+
+
+def test_the_dve_names_offered_as_suggestions_are_registered() -> None:
+    from ray.tune.registry import get_trainable_cls
+
+    import dve_rllib
+
+    dve_rllib.register()
+    for env in exp.DVE_ENVS:
+        assert exp.tune_env_creator(env) is not None, env
+    for algo in exp.DVE_ALGORITHMS:
+        assert get_trainable_cls(algo).__name__ == algo
+    assert exp.tune_env_creator("CartPole-v1") is None
 
 
 def test_version_less_gymnasium_id_is_accepted() -> None:

@@ -28,7 +28,7 @@ TINY = {
 
 def rllib(*args: str, cluster, timeout: int = 600) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "dve_rllib.cli.rllib", *args, "--ray-address", cluster.address],
+        [sys.executable, "-m", "dve_rllib.cli.main", *args, "--ray-address", cluster.address],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -46,35 +46,73 @@ def trial_results(storage: Path, experiment: str) -> list[list[dict]]:
 
 
 def test_tiny_yaml_trains_and_writes_results_checkpoint_and_tensorboard(ray_cluster, tmp_path):
+    env_config = {"env_name": "coinrun", "distribution_mode": "easy", "num_levels": 10}
     spec = {
         "tiny-coinrun": {
             "env": "procgen",
             "run": "DVEPPO",
             "stop": {"training_iteration": 1},
-            "checkpoint_config": {"checkpoint_at_end": True},
             "config": {
                 **TINY,
-                "env_config": {
-                    "env_name": "coinrun",
-                    "distribution_mode": "easy",
-                    "num_levels": 10,
-                },
+                "env_config": env_config,
                 "gym_env_vectorize_mode": "vector_entry_point",
                 "dve_value_head": "scalar",
+                # One episode on unseen levels after the iteration.
+                "evaluation_interval": 1,
+                "evaluation_duration": 1,
+                "evaluation_duration_unit": "episodes",
+                "evaluation_config": {"env_config": {**env_config, "level_split": "test"}},
             },
         }
     }
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(spec))
     storage = tmp_path / "results"
-    done = rllib("train", "file", str(path), "--storage-path", str(storage), cluster=ray_cluster)
+    done = rllib(
+        "train",
+        "file",
+        str(path),
+        "--storage-path",
+        str(storage),
+        "--checkpoint-at-end",  # the command-line override of the file's checkpoint_config
+        cluster=ray_cluster,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     [rows] = trial_results(storage, "tiny-coinrun")
     assert rows[-1]["training_iteration"] == 1
     trial_dir = next(p for p in (storage / "tiny-coinrun").iterdir() if p.is_dir())
     assert list(trial_dir.glob("events.out.tfevents.*")), "no TensorBoard event file"
-    assert list(trial_dir.glob("checkpoint_*")), "no checkpoint"
-    assert "best trial" in done.stdout
+    [checkpoint] = trial_dir.glob("checkpoint_*")
+
+    # The summary: the trial's final episodes, where its logs and checkpoint
+    # are, and what to run next.
+    lines = done.stdout.splitlines()
+    assert f"trial {trial_dir.name}" in lines, done.stdout
+    summary = "\n".join(lines[lines.index(f"trial {trial_dir.name}") :])
+    assert "  trained 1 iteration(s), " in summary, summary
+    # 128 env steps may end no training episode yet; the evaluation plays one to its end.
+    [training] = [line for line in lines if line.startswith("  training: ")]
+    assert training == "  training: no episode ended yet" or (
+        "(mean of the " in training and " episode(s) that ended in iteration 1; " in training
+    ), summary
+    [evaluation] = [line for line in lines if line.startswith("  evaluation (unseen levels): ")]
+    assert evaluation.startswith("  evaluation (unseen levels): return "), summary
+    assert "(mean of the 1 episode(s) that ended in iteration 1)" in evaluation, summary
+    assert f"  logs (TensorBoard, result.json): {trial_dir}" in lines
+    assert f"  checkpoint: {checkpoint}" in lines
+    assert lines[-3:] == [
+        "next:",
+        f"  tensorboard --logdir {storage / 'tiny-coinrun'}",
+        f"  rllib evaluate {checkpoint}",
+    ]
+    # The progress table names the storage path, not Ray's session directory.
+    assert f"Result logdir: {storage / 'tiny-coinrun'}" in done.stdout
+    assert "driver_artifacts" not in done.stdout
+    # Piped: no colour codes, and none of the messages a user cannot act on.
+    output = done.stdout + done.stderr
+    assert "\x1b[" not in output
+    for noise in ("on the new API stack", "RLModule(config=", "Install gputil", "Trainable.setup"):
+        assert noise not in output, noise
 
 
 @pytest.mark.parametrize("name", ["plunder_dve", "plunder_sparse_dve"])

@@ -1,0 +1,235 @@
+"""Short CoinRun runs for the ppo2 fidelity checks: the critic's loss and the class-1 L_CC schedule.
+
+Two studies, each a grid of configurations x seeds, one training at a time
+on a loopback 2-CPU Ray head (CoinRun easy, 500 levels, 1 env runner x 16
+envs, batch 2048, minibatch 512, 1 epoch, bfloat16 CNN to fit the budget):
+
+* ``critic``: the PPO baseline (scalar critic) with RLlib's clamp of the
+  squared value error vs ppo2's value clipping vs none, each with and without
+  reward normalisation. Reported: the final return (mean episode return of the
+  last 5 iterations) and the critic's explained variance of its value targets
+  (RLlib's ``vf_explained_var``, scale-free, so comparable with and without
+  reward normalisation).
+* ``schedule``: Sparse DVE (N_b = 3) with L_CC ``always`` vs ``plateau`` vs
+  ``after``, with the plateau rule and the pre-training phase scaled to the
+  budget (see ``SCHEDULES``). Reported: final return, attention confusion,
+  the largest head share and the switch step.
+
+    python benchmarks/ppo2_procgen.py --study critic --seeds 0 1 --env-steps 24000
+    python benchmarks/ppo2_procgen.py --study schedule --seeds 0 1 --env-steps 60000
+
+Writes ``benchmarks/out/ppo2_<study>.json`` (every iteration of every run)
+and ``ppo2_<study>.png`` (return curves, mean and min-max over seeds), and
+prints the Markdown table (mean ± std over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+#: (label, .training() options) of the critic study.
+CRITICS = {
+    f"{clip}{'+rn' if rn else ''}": {"value_clipping": clip, "reward_normalization": rn}
+    for rn, clip in itertools.product((False, True), ("rllib", "ppo2", "none"))
+}
+#: (label, .dve() schedule options) of the schedule study, scaled to ~100k env steps:
+#: the plateau rule looks at 15k-step windows from 20k on; pre-training is 30k steps.
+SCHEDULES = {
+    "always": {"cc_schedule": "always"},
+    "plateau": {
+        "cc_schedule": "plateau",
+        "plateau_window_env_steps": 15_000,
+        "plateau_min_growth": 0.05,
+        "plateau_patience": 3,
+        "plateau_min_env_steps": 20_000,
+    },
+    "after": {"cc_schedule": "after", "cc_after_env_steps": 30_000},
+}
+LAST_K = 5
+
+
+def build_config(study: str, label: str, seed: int):
+    from dve_rllib import DVEPPOConfig, variants
+
+    train_levels = {
+        "env_name": "coinrun",
+        "distribution_mode": "easy",
+        "num_levels": 500,
+        "level_split": "train",
+    }
+    ppo = {**variants.PAPER_PPO, "num_epochs": 1}
+    if study == "critic":
+        ppo |= CRITICS[label]
+        options = variants.dve_options("ppo")
+    else:
+        options = variants.dve_options("sparse_dve", cc_schedule=SCHEDULES[label])
+    return (
+        DVEPPOConfig()
+        .environment("procgen", env_config=train_levels)
+        .env_runners(
+            num_env_runners=0,
+            num_envs_per_env_runner=16,
+            rollout_fragment_length=128,
+            gym_env_vectorize_mode="vector_entry_point",
+        )
+        .learners(num_learners=0)
+        .training(train_batch_size_per_learner=2048, minibatch_size=512)
+        .update_from_dict(ppo)  # YAML-style keys (`lambda`), as the tuned examples
+        .rl_module(model_config={"max_seq_len": 32, "cnn_compute_dtype": "bfloat16"})
+        .dve(**options)
+        .debugging(seed=seed)
+    )
+
+
+def train(study: str, label: str, seed: int, env_steps: int) -> dict[str, Any]:
+    algo = build_config(study, label, seed).build_algo()
+    rows = []
+    start = time.perf_counter()
+    try:
+        while not rows or rows[-1]["env_steps"] < env_steps:
+            result = algo.train()
+            runners = result["env_runners"]
+            learner = result["learners"]["default_policy"]
+            rows.append(
+                {
+                    "iteration": result["training_iteration"],
+                    "env_steps": result["dve"]["env_steps"],
+                    "return": runners.get("episode_return_mean"),
+                    "length": runners.get("episode_len_mean"),
+                    "vf_explained_var": learner.get("vf_explained_var"),
+                    "vf_loss_unclipped": learner.get("vf_loss_unclipped"),
+                    "confusion": learner.get("dve_confusion"),
+                    "head_usage": [
+                        learner[key] for key in sorted(learner) if key.startswith("dve_head_usage_")
+                    ],
+                    "cc_active": result["dve"]["cc_active"],
+                    "cc_switch_env_step": result["dve"]["cc_switch_env_step"],
+                }
+            )
+            last = rows[-1]
+            print(
+                f"  {study}/{label} seed {seed}: {last['env_steps']} steps, return "
+                f"{last['return']}, explained var {last['vf_explained_var']:.3f}",
+                flush=True,
+            )
+    finally:
+        algo.stop()
+    return {
+        "study": study,
+        "config": label,
+        "seed": seed,
+        "wall_s": time.perf_counter() - start,
+        "rows": rows,
+    }
+
+
+def final(run: dict[str, Any], key: str) -> float:
+    values = [row[key] for row in run["rows"][-LAST_K:] if row[key] is not None]
+    return statistics.fmean(values) if values else float("nan")
+
+
+def summary(study: str, runs: list[dict[str, Any]]) -> str:
+    from dve_rllib.analysis.outputs import markdown_table
+
+    labels = list(dict.fromkeys(run["config"] for run in runs))
+    columns = ["return", "vf_explained_var"] if study == "critic" else ["return", "confusion"]
+    rows = []
+    for label in labels:
+        group = [run for run in runs if run["config"] == label]
+        cells = [label, str(len(group))]
+        for key in columns:
+            values = [final(run, key) for run in group]
+            std = statistics.stdev(values) if len(values) > 1 else 0.0
+            cells.append(f"{statistics.fmean(values):.3g} ± {std:.2g}")
+        if study == "schedule":
+            shares = [max(run["rows"][-1]["head_usage"]) for run in group]
+            switches = [run["rows"][-1]["cc_switch_env_step"] for run in group]
+            cells += [f"{statistics.fmean(shares):.2f}", ", ".join(map(str, switches))]
+        rows.append(cells)
+    header = ["config", "seeds", *(f"final {c} (last {LAST_K} it.)" for c in columns)]
+    if study == "schedule":
+        header += ["largest head share", "switch env step per seed"]
+    return markdown_table(header, rows)
+
+
+def plot(study: str, runs: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label in dict.fromkeys(run["config"] for run in runs):
+        group = [run for run in runs if run["config"] == label]
+        length = min(len(run["rows"]) for run in group)
+        steps = [row["env_steps"] for row in group[0]["rows"][:length]]
+        curves = np.array(
+            [[np.nan if r["return"] is None else r["return"] for r in run["rows"][:length]] for run in group]
+        )
+        ax.plot(steps, np.nanmean(curves, axis=0), label=label)
+        ax.fill_between(steps, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), alpha=0.15)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("episode return (CoinRun easy, train levels)")
+    ax.set_title(f"ppo2 fidelity: {study} (mean, min-max over seeds)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--study", choices=("critic", "schedule"), required=True)
+    parser.add_argument("--configs", nargs="+", help="a subset of the study's configurations")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    parser.add_argument("--env-steps", type=int, default=60_000)
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out")
+    args = parser.parse_args(argv)
+    table = CRITICS if args.study == "critic" else SCHEDULES
+    configs = args.configs or list(table)
+    unknown = [c for c in configs if c not in table]
+    if unknown:
+        parser.error(f"unknown configurations {unknown}; allowed: {list(table)}")
+
+    import ray
+
+    import dve_rllib
+    from dve_rllib.ray_local import loopback_environment, start_local_head
+
+    loopback_environment()
+    dve_rllib.register()
+    head = start_local_head(num_cpus=2)
+    ray.init(address=head.address, log_to_driver=False)
+    args.out.mkdir(parents=True, exist_ok=True)
+    runs_path = args.out / f"ppo2_{args.study}.json"
+    runs = []
+    try:
+        for label, seed in itertools.product(configs, args.seeds):
+            runs.append(train(args.study, label, seed, args.env_steps))
+            # After every run, so that an interrupted study keeps what it measured.
+            runs_path.write_text(json.dumps(runs, indent=1))
+    finally:
+        ray.shutdown()
+        head.stop()
+
+    plot(args.study, runs, args.out / f"ppo2_{args.study}.png")
+    print(summary(args.study, runs))
+    print(f"wrote {runs_path} and {runs_path.with_suffix('.png')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

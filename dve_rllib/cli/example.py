@@ -1,0 +1,97 @@
+"""``rllib example list|get|run``: the tuned experiment files shipped with dve_rllib.
+
+``list`` names them with the title of each (its first comment line),
+``get NAME`` prints one (or writes it with ``--out``, to edit and run with
+``rllib train file``), ``run NAME`` trains it as ``rllib train file`` would,
+taking the same options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from dve_rllib.cli import experiment, train
+from dve_rllib.cli.common import EXIT_OK, UsageError
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    example = commands.add_parser(
+        "example",
+        help="list, print or run the tuned examples: rllib example list|get|run",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    actions = example.add_subparsers(dest="action", metavar="ACTION", required=True)
+    listing = actions.add_parser("list", help="the examples and their titles")
+    listing.set_defaults(func=list_examples)
+    get = actions.add_parser(
+        "get",
+        help="print an example's YAML (or write it with --out)",
+        description="Print the YAML of a tuned example, or write it to a file to edit.",
+    )
+    get.add_argument("name", metavar="NAME", help="an example name, e.g. coinrun_short")
+    get.add_argument("--out", type=Path, metavar="FILE", help="write it to FILE instead")
+    get.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
+    get.set_defaults(func=get_example)
+    run = actions.add_parser(
+        "run",
+        help="train an example (the options of rllib train file)",
+        description="Train a tuned example: rllib train file on the packaged file.",
+        parents=[train.options_parent()],
+    )
+    run.add_argument("name", metavar="NAME", help="an example name, e.g. coinrun_short")
+    run.set_defaults(func=run_example)
+
+
+def example_title(path: Path) -> str:
+    """The first comment line of an example file, without its '#'."""
+    with path.open(encoding="utf-8") as stream:
+        for line in stream:
+            if line.startswith("#"):
+                return line.lstrip("#").strip()
+            if line.strip():
+                break
+    return ""
+
+
+def list_examples(args: argparse.Namespace) -> int:
+    from dve_rllib.tuned_examples import example_names, example_path
+
+    names = example_names()
+    width = max(map(len, names))
+    for name in names:
+        print(f"{name:<{width}}  {example_title(example_path(name))}")
+    return EXIT_OK
+
+
+def get_example(args: argparse.Namespace) -> int:
+    text = _example_path(args.name).read_text(encoding="utf-8")
+    if args.out is None:
+        sys.stdout.write(text)
+        return EXIT_OK
+    if args.out.is_dir():
+        raise UsageError(f"--out {args.out}: is a directory; name the file to write")
+    if args.out.exists() and not args.force:
+        raise UsageError(f"--out {args.out}: exists; add --force to overwrite it")
+    try:
+        args.out.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise UsageError(f"--out {args.out}: cannot write: {err.strerror}") from None
+    print(f"wrote {args.out}; run it with: rllib train file {args.out}", file=sys.stderr)
+    return EXIT_OK
+
+
+def run_example(args: argparse.Namespace) -> int:
+    path = _example_path(args.name)
+    return train.train_experiments(experiment.load_yaml(path), str(path), args)
+
+
+def _example_path(name: str) -> Path:
+    from dve_rllib.tuned_examples import example_path
+
+    try:
+        return example_path(name)
+    except KeyError as err:
+        raise UsageError(err.args[0]) from None
