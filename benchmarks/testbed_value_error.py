@@ -14,6 +14,8 @@ the policy is still learning.
     python benchmarks/testbed_value_error.py                   # 3 variants x 3 seeds
     python benchmarks/testbed_value_error.py --seeds 5 --iterations 120 --eval-every 30
     python benchmarks/testbed_value_error.py --variants ppo dve --env-config '{"num_scenes": 6}'
+    python benchmarks/testbed_value_error.py --variants ppo --env-config '{"reward_scale": 3}' \
+        --training '{"value_clipping": "rllib", "vf_clip_param": 10.0}'
 
 Prints one line per trained agent and the Markdown table (mean ± std over
 seeds), writes everything to ``benchmarks/out/testbed_value_error.json``. Ray
@@ -58,6 +60,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=json.loads,
         default={},
         help="testbed config (JSON); default: the testbed defaults",
+    )
+    parser.add_argument(
+        "--training",
+        type=json.loads,
+        default={},
+        help="DVEPPOConfig.training() options over the study's (JSON), e.g. "
+        '\'{"value_clipping": "rllib", "vf_clip_param": 10.0}\'',
     )
     parser.add_argument(
         "--out", type=Path, default=REPO / "benchmarks" / "out" / "testbed_value_error.json"
@@ -109,6 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         args.iterations,
         eval_every=args.eval_every,
         env_config=args.env_config,
+        training=args.training,
         num_minibatches=args.minibatches,
         episodes_per_minibatch=args.episodes_per_minibatch,
         progress=progress,
@@ -155,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
                     "seeds": args.seeds,
                     "train_iterations": args.iterations,
                     "eval_every": args.eval_every,
-                    "training": dict(DEFAULT_TRAINING),
+                    "training": {**DEFAULT_TRAINING, **args.training},
                     "minibatches": args.minibatches,
                     "episodes_per_minibatch": args.episodes_per_minibatch,
                 },

@@ -68,15 +68,13 @@ from dve_rllib.models.rl_module import ActorCriticRLModule
 from dve_rllib.variants import VARIANT_SLUGS, dve_options
 
 # PPO settings of the study, passed to DVEPPOConfig.training(); override any of
-# them through run_study(training=...). Why not RLlib's defaults:
-# - vf_clip_param: RLlib clamps the *squared* value error at it (default 10),
-#   which zeroes the gradient of every error above 3.2; returns here reach the
-#   horizon (8), so an untrained critic would barely learn.
-# - lr 1e-3 and 4 epochs over 512-step batches: the problem is tiny, and the
-#   critics must be trained enough for their errors to mean something within
-#   a budget of seconds per agent.
-# - gamma 0.99, lambda 0.95, entropy 0.01: RLlib's gamma, the paper's lambda
-#   and entropy coefficient.
+# them through run_study(training=...). The critic is trained as the paper's
+# PPO does (ppo2's value clipping, no KL penalty, advantages standardised per
+# minibatch); rewards are not normalised (the testbed's are already small).
+# The rest suits a tiny problem: lr 1e-3 and 4 epochs over 512-step batches
+# train the critics enough for their errors to mean something within a budget
+# of seconds per agent; gamma 0.99, lambda 0.95 and entropy 0.01 are RLlib's
+# gamma and the paper's lambda and entropy coefficient.
 DEFAULT_TRAINING: Mapping[str, Any] = {
     "train_batch_size_per_learner": 512,
     "minibatch_size": 128,
@@ -85,7 +83,10 @@ DEFAULT_TRAINING: Mapping[str, Any] = {
     "gamma": 0.99,
     "lambda_": 0.95,
     "entropy_coeff": 0.01,
-    "vf_clip_param": 1e4,
+    "value_clipping": "ppo2",
+    "advantage_normalization": "minibatch",
+    "use_kl_loss": False,
+    "reward_normalization": False,
 }
 
 # Per variant the row's metric columns, in the order of summary_table.
@@ -275,8 +276,13 @@ def evaluate_agent(
     num_minibatches: int = 256,
     episodes_per_minibatch: int = 16,
     seed: int = 0,
+    value_scale: float = 1.0,
 ) -> dict[str, float]:
     """All metrics of the module docstring for one trained module, under its own policy.
+
+    ``value_scale`` converts the critic's values into the env's reward units:
+    with reward normalisation the critic predicts returns of rewards divided
+    by sqrt(var + 1e-8) of the normaliser's statistics, so that is the scale.
 
     Runs torch on one thread: the measurement is thousands of tiny ops, where
     intra-op threads only add synchronization, and on a busy machine each op
@@ -288,6 +294,7 @@ def evaluate_agent(
     try:
         exact = exact_values(env_config, module_policy_fn(module), gamma)
         v_hat, delta = critic_outputs(module, exact)
+        v_hat = [v * value_scale for v in v_hat]
         variances = pg_gradient_variance(
             exact,
             module_log_prob_fn(module),
@@ -361,6 +368,7 @@ def train_and_measure(
             for key in path:
                 state = state[key]
             module.set_state(state)
+            value_scale = _value_scale(algo) if config.reward_normalization else 1.0
             metrics = evaluate_agent(
                 module,
                 env_config,
@@ -368,6 +376,7 @@ def train_and_measure(
                 num_minibatches=num_minibatches,
                 episodes_per_minibatch=episodes_per_minibatch,
                 seed=seed,
+                value_scale=value_scale,
             )
             yield {
                 "variant": variant,
@@ -376,10 +385,24 @@ def train_and_measure(
                 "env_steps": int(result[ENV_RUNNER_RESULTS][NUM_ENV_STEPS_SAMPLED_LIFETIME]),
                 "train_time_s": train_time,
                 "eval_time_s": time.perf_counter() - start,
+                "value_scale": value_scale,
                 **metrics,
             }
     finally:
         algo.stop()
+
+
+def _value_scale(algo: Any) -> float:
+    """sqrt(var + 1e-8) of the reward normaliser of the (local) env runner that trained."""
+    from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
+
+    from dve_rllib.connectors.reward_normalization import EPSILON
+
+    state = algo.env_runner_group.local_env_runner.get_state(
+        components=COMPONENT_ENV_TO_MODULE_CONNECTOR
+    )
+    stats = state[COMPONENT_ENV_TO_MODULE_CONNECTOR]["NormalizeRewards"]["stats"]
+    return float(np.sqrt(stats["var"] + EPSILON))
 
 
 def run_study(

@@ -70,6 +70,7 @@ table, an independent code path that the tests hold the tree against.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -77,14 +78,16 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dve_rllib.checks import is_int
+from dve_rllib.checks import is_int, is_number
 
-DEFAULT_TESTBED_CONFIG: Mapping[str, int] = {
+DEFAULT_TESTBED_CONFIG: Mapping[str, int | float] = {
     "num_scenes": 4,
     "length": 5,
     "horizon": 8,
     "num_actions": 3,
     "cue_steps": 1,
+    # Multiplies every reward: returns of 10 and more (as in ProcGen) at 3.
+    "reward_scale": 1.0,
 }
 MAX_HORIZON = 12
 MAX_SCENES = 8
@@ -104,6 +107,7 @@ class TestbedSpec:
     horizon: int
     num_actions: int
     cue_steps: int
+    reward_scale: float = 1.0
 
     @property
     def start(self) -> int:
@@ -117,8 +121,8 @@ class TestbedSpec:
 
     @property
     def payoffs(self) -> np.ndarray:
-        """Reward per step on the goal, per scene [num_scenes]: 1 / (1 + m // 2)."""
-        return 1.0 / (1 + np.arange(self.num_scenes) // 2)
+        """Reward per step on the goal, per scene [num_scenes]: reward_scale / (1 + m // 2)."""
+        return self.reward_scale / (1 + np.arange(self.num_scenes) // 2)
 
     @property
     def moves(self) -> np.ndarray:
@@ -192,7 +196,11 @@ def resolve_testbed_config(config: Mapping[str, Any] | None) -> TestbedSpec:
         lambda n: 1 <= n <= cfg["horizon"],
         f"integers in [1, horizon = {cfg['horizon']}]",
     )
-    return TestbedSpec(**{key: int(value) for key, value in cfg.items()})
+    scale = cfg["reward_scale"]
+    if not (is_number(scale) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"testbed config 'reward_scale' = {scale!r}; allowed: finite numbers > 0")
+    sizes = {key: int(value) for key, value in cfg.items() if key != "reward_scale"}
+    return TestbedSpec(**sizes, reward_scale=float(scale))
 
 
 class MultiSceneTestbed(gym.Env):

@@ -266,3 +266,17 @@ def test_short_study_trains_real_agents_and_measures_them(ray_session):
     for metric in METRICS:
         assert last[metric] == pytest.approx(df.loc[1, metric], rel=1e-6), metric
     assert summary_table(df).count("\n") == 5
+    assert (df["value_scale"] == 1.0).all()  # no reward normalisation by default
+    # With reward normalisation the critic's values are converted back to rewards
+    # with the normaliser's scale.
+    (normalised,) = train_and_measure(
+        "ppo",
+        0,
+        1,
+        env_config=env_config,
+        training={"reward_normalization": True},
+        num_minibatches=4,
+        episodes_per_minibatch=4,
+    )
+    assert normalised["value_scale"] > 0 and normalised["value_scale"] != 1.0
+    assert math.isfinite(normalised["epsilon"])

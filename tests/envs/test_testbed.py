@@ -143,6 +143,9 @@ def test_episode_ends_by_termination_at_the_horizon_and_refuses_further_steps():
         ({"cue_steps": 0}, "cue_steps"),
         ({"cue_steps": 9}, "cue_steps"),  # longer than the horizon (8)
         ({"goal": 3}, "goal"),
+        ({"reward_scale": 0}, "reward_scale"),
+        ({"reward_scale": float("inf")}, "reward_scale"),
+        ({"reward_scale": "3"}, "reward_scale"),
     ],
 )
 def test_bad_config_raises_value_error_naming_the_key_and_what_is_allowed(config, key):
@@ -250,6 +253,18 @@ def test_optimal_return_by_hand():
     config = {"num_scenes": 3, "length": 5, "horizon": 4, "num_actions": 2}
     assert optimal_return(config, 1.0) == pytest.approx((3 + 3 + 1.5) / 3)
     assert optimal_return(config, 0.5) == pytest.approx((0.875 + 0.875 + 0.4375) / 3)
+
+
+def test_reward_scale_multiplies_rewards_and_exact_values():
+    # Scaled by 3, the defaults' optimal return (5.25 undiscounted) passes 10.
+    assert optimal_return({"reward_scale": 3.0}, 1.0) == pytest.approx(3 * 5.25)
+    base = exact_values(TINY, uniform_policy(3), 0.9)
+    scaled = exact_values({**TINY, "reward_scale": 2.5}, uniform_policy(3), 0.9)
+    assert scaled.expected_return() == pytest.approx(2.5 * base.expected_return())
+    env = MultiSceneTestbed({**TINY, "reward_scale": 2.5})
+    env.reset(seed=0, options={"scene": 0})
+    _, reward, *_ = env.step(0)  # left: onto scene 0's goal
+    assert reward == 2.5
 
 
 def test_tree_and_state_space_agree_for_a_markov_policy_table():
