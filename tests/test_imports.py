@@ -57,3 +57,24 @@ def test_package_attributes_load_lazily():
     assert dve_rllib.DVEPPO.__name__ == "DVEPPO"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         dve_rllib.nope  # noqa: B018
+
+
+@pytest.mark.parametrize(
+    "module, forbidden",
+    [
+        ("dve_rllib.algorithms", ("dve_rllib.analysis", "dve_rllib.cli")),  # training
+        ("dve_rllib.envs", ("dve_rllib.models", "dve_rllib.algorithms")),
+        ("dve_rllib.analysis.results", ("dve_rllib.cli",)),
+        ("dve_rllib.analysis.testbed_study", ("dve_rllib.cli",)),
+    ],
+)
+def test_layers_import_only_downwards(module, forbidden):
+    code = (
+        f"import sys, {module}; print(sorted(m for m in sys.modules if m.startswith('dve_rllib')))"
+    )
+    loaded = eval(
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout
+    )
+    assert not [m for m in loaded if m.startswith(forbidden)], loaded
