@@ -22,8 +22,6 @@ def _short_cartpole(config):
     return gym.make("CartPole-v1", max_episode_steps=25)
 
 
-register_env("short_cartpole", _short_cartpole)
-
 
 def _config(use_lstm: bool, value_head: str) -> DVEPPOConfig:
     return (
@@ -46,6 +44,8 @@ def _config(use_lstm: bool, value_head: str) -> DVEPPOConfig:
 
 
 def _batches(config):
+    # Registered here, not at import: a ray.shutdown() in an earlier test empties Tune's registry.
+    register_env("short_cartpole", _short_cartpole)
     runner = SingleAgentEnvRunner(config=config)
     learner = config.build_learner(env=runner.env)
     runner.set_state({"rl_module": learner.module.get_state(inference_only=True)})
