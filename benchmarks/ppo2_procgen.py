@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import statistics
 import sys
 import time
@@ -135,7 +136,16 @@ def train(study: str, label: str, seed: int, env_steps: int) -> dict[str, Any]:
 
 def final(run: dict[str, Any], key: str) -> float:
     values = [row[key] for row in run["rows"][-LAST_K:] if row[key] is not None]
+    values = [v for v in values if math.isfinite(v)]
     return statistics.fmean(values) if values else float("nan")
+
+
+def _mean_std(values: list[float]) -> str:
+    values = [v for v in values if math.isfinite(v)]
+    if not values:
+        return "n/a"
+    std = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.fmean(values):.3g} ± {std:.2g}"
 
 
 def summary(study: str, runs: list[dict[str, Any]]) -> str:
@@ -148,9 +158,7 @@ def summary(study: str, runs: list[dict[str, Any]]) -> str:
         group = [run for run in runs if run["config"] == label]
         cells = [label, str(len(group))]
         for key in columns:
-            values = [final(run, key) for run in group]
-            std = statistics.stdev(values) if len(values) > 1 else 0.0
-            cells.append(f"{statistics.fmean(values):.3g} ± {std:.2g}")
+            cells.append(_mean_std([final(run, key) for run in group]))
         if study == "schedule":
             shares = [max(run["rows"][-1]["head_usage"]) for run in group]
             switches = [run["rows"][-1]["cc_switch_env_step"] for run in group]
@@ -197,7 +205,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--env-steps", type=int, default=60_000)
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out")
+    parser.add_argument(
+        "--summarize",
+        action="store_true",
+        help="only print the table and redraw the figure of the study's JSON in --out",
+    )
     args = parser.parse_args(argv)
+    runs_path = args.out / f"ppo2_{args.study}.json"
+    if args.summarize:
+        runs = json.loads(runs_path.read_text())
+        plot(args.study, runs, runs_path.with_suffix(".png"))
+        print(summary(args.study, runs))
+        return 0
     table = CRITICS if args.study == "critic" else SCHEDULES
     configs = args.configs or list(table)
     unknown = [c for c in configs if c not in table]
@@ -214,7 +233,6 @@ def main(argv: list[str] | None = None) -> int:
     head = start_local_head(num_cpus=2)
     ray.init(address=head.address, log_to_driver=False)
     args.out.mkdir(parents=True, exist_ok=True)
-    runs_path = args.out / f"ppo2_{args.study}.json"
     runs = []
     try:
         for label, seed in itertools.product(configs, args.seeds):

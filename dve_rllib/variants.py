@@ -24,6 +24,16 @@ PAPER_TOTAL_ENV_STEPS = 200_000_000
 #: steps in all, so read per worker that phase would be the whole run and L_CC
 #: would never act; it is read as 50M env steps counted over all workers.
 CLASS_2_PRETRAIN_ENV_STEPS = 50_000_000
+#: Class 1's L_CC trigger at the paper's scale: the plateau rule over 5M-step
+#: windows of the mean episode length (3 flat iterations in a row), and not
+#: before 10M env steps (5% of the run) of DVE.
+CLASS_1_PLATEAU: dict[str, Any] = {
+    "cc_schedule": "plateau",
+    "plateau_window_env_steps": 5_000_000,
+    "plateau_min_growth": 0.05,
+    "plateau_patience": 3,
+    "plateau_min_env_steps": 10_000_000,
+}
 #: N_b of the tuned examples (the paper: 2-5 for ProcGen; choose per game with AIC).
 PAPER_NUM_HEADS = 3
 PAPER_K1 = 0.1
@@ -87,12 +97,17 @@ def game_class(game: str) -> int | None:
 def class_cc_schedule(game: str | None) -> dict[str, Any]:
     """The L_CC schedule of Sparse DVE for a game, as ``.dve()`` options.
 
-    Class 2 waits for the DVE pre-training phase; class 1, and any game
-    outside the paper's 8 (including ``None``: no game), start at once.
+    Class 2 waits for the DVE pre-training phase (the paper's fixed step
+    count). Class 1, where the paper applies L_CC from the start, waits for
+    the plateau of the mean episode length instead, and so does any other
+    game (including ``None``: no game): L_CC from the first update collapsed
+    the attention to one head and the policy on CoinRun (2 of 2 seeds) and on
+    the multi-scene testbed (3 of 3), while the plateau trigger learned as
+    well as DVE (README, "The L_CC schedule of class-1 games").
     """
     if game is not None and game_class(game) == 2:
         return {"cc_schedule": "after", "cc_after_env_steps": CLASS_2_PRETRAIN_ENV_STEPS}
-    return {"cc_schedule": "always"}
+    return dict(CLASS_1_PLATEAU)
 
 
 def dve_options(

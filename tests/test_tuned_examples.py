@@ -55,7 +55,11 @@ def test_paper_settings_and_class_schedules(game):
     assert dve["dve_value_head"] == "dve" and dve["dve_cc_schedule"] == "off"
     assert (sparse["dve_k1"], sparse["dve_k2"]) == (0.1, 1.0)
     if game in variants.CLASS_1_GAMES:
-        assert sparse["dve_cc_schedule"] == "always"
+        # Measured: "always" collapsed the attention and the policy; class 1 waits
+        # for the plateau of the episode length (not before 10M env steps).
+        assert sparse["dve_cc_schedule"] == "plateau"
+        assert sparse["dve_plateau_min_env_steps"] == 10_000_000
+        assert sparse["dve_plateau_window_env_steps"] == 5_000_000
     else:
         assert sparse["dve_cc_schedule"] == "after"
         assert sparse["dve_cc_after_env_steps"] == 50_000_000

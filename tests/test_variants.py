@@ -26,12 +26,13 @@ def test_options_of_each_variant():
         "num_heads": 3,
         "k1": 0.1,
         "k2": 1.0,
-        "cc_schedule": "always",
+        **variants.CLASS_1_PLATEAU,
     }
+    assert class_1["cc_schedule"] == "plateau" and class_1["plateau_min_env_steps"] == 10_000_000
     assert class_2["cc_schedule"] == "after"
     assert class_2["cc_after_env_steps"] == 50_000_000
-    custom = variants.dve_options("sparse_dve", cc_schedule={"cc_schedule": "plateau"})
-    assert custom["cc_schedule"] == "plateau"
+    custom = variants.dve_options("sparse_dve", cc_schedule={"cc_schedule": "always"})
+    assert custom["cc_schedule"] == "always" and "plateau_min_env_steps" not in custom
     with pytest.raises(ValueError, match="unknown variant 'sparse'"):
         variants.dve_options("sparse")
 

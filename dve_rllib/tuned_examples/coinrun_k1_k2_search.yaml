@@ -78,4 +78,8 @@ coinrun-sparse-dve-k1k2:
       - 0.5
       - 1.0
       - 2.0
-    dve_cc_schedule: always
+    dve_cc_schedule: plateau
+    dve_plateau_window_env_steps: 5000000
+    dve_plateau_min_growth: 0.05
+    dve_plateau_patience: 3
+    dve_plateau_min_env_steps: 10000000

@@ -47,7 +47,11 @@ coinrun-short:
     dve_num_heads: 3
     dve_k1: 0.1
     dve_k2: 1.0
-    dve_cc_schedule: always
+    dve_cc_schedule: plateau
+    dve_plateau_window_env_steps: 8000
+    dve_plateau_min_growth: 0.05
+    dve_plateau_patience: 3
+    dve_plateau_min_env_steps: 16000
     evaluation_interval: 10
     evaluation_duration: 10
     evaluation_duration_unit: episodes

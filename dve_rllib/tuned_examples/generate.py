@@ -58,6 +58,11 @@ HEADER = """\
 # change (value_clipping: ppo2, with clip_param), advantages standardised per
 # minibatch, Adam epsilon 1e-5, no KL penalty, vf_loss_coeff 0.25 (ppo2's
 # 0.5 * vf_coef 0.5). The README's ppo2 table lists every detail.
+# Sparse DVE, class 1 (coinrun, caveflyer, climber, jumper): the paper applies
+# L_CC from the start; here it starts once the mean episode length plateaus
+# (not before 10M env steps), because from the first update it collapsed the
+# attention and the policy on CoinRun and on the testbed (README, "The L_CC
+# schedule of class-1 games"). dve_cc_schedule: always restores the paper's.
 """
 
 
@@ -99,7 +104,10 @@ def variant(game: str, kind: str) -> tuple[str, dict]:
     elif kind == "dve":
         title = f"{game}: DVE, N_b = {PAPER_NUM_HEADS}, without L_CC (Table 1, DVE)"
     elif game_class(game) == 1:
-        title = f"{game}: Sparse DVE, class 1: L_CC from the start (Table 1, Sparse DVE)"
+        title = (
+            f"{game}: Sparse DVE, class 1: L_CC once the episode length plateaus "
+            "(Table 1, Sparse DVE)"
+        )
     else:
         title = (
             f"{game}: Sparse DVE, class 2: L_CC after {CLASS_2_PRETRAIN_ENV_STEPS // 10**6}M "
@@ -148,7 +156,20 @@ def short_example() -> tuple[str, dict]:
                 **PAPER_PPO,
                 "num_epochs": 1,  # 3 in the paper; 1 keeps this run to minutes
                 "model_config": {"max_seq_len": 32},
-                **config_keys(dve_options("sparse_dve", game="coinrun")),
+                # Class 1's plateau trigger scaled to 40k steps (as measured in
+                # benchmarks/ppo2_procgen.py): 8k-step windows, not before 16k.
+                **config_keys(
+                    dve_options(
+                        "sparse_dve",
+                        cc_schedule={
+                            "cc_schedule": "plateau",
+                            "plateau_window_env_steps": 8_000,
+                            "plateau_min_growth": 0.05,
+                            "plateau_patience": 3,
+                            "plateau_min_env_steps": 16_000,
+                        },
+                    )
+                ),
                 "evaluation_interval": 10,
                 "evaluation_duration": 10,
                 "evaluation_duration_unit": "episodes",
