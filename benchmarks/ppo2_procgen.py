@@ -183,7 +183,10 @@ def plot(study: str, runs: list[dict[str, Any]], path: Path) -> None:
         length = min(len(run["rows"]) for run in group)
         steps = [row["env_steps"] for row in group[0]["rows"][:length]]
         curves = np.array(
-            [[np.nan if r["return"] is None else r["return"] for r in run["rows"][:length]] for run in group]
+            [
+                [np.nan if r["return"] is None else r["return"] for r in run["rows"][:length]]
+                for run in group
+            ]
         )
         ax.plot(steps, np.nanmean(curves, axis=0), label=label)
         ax.fill_between(steps, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), alpha=0.15)

@@ -18,6 +18,7 @@ from typing import Any
 __all__ = ["DVEPPO", "DVEPPOConfig", "register"]
 __version__ = "0.1.0"
 
+
 def register() -> None:
     """Registers the envs and algorithms with Ray Tune's registry (idempotent).
 

@@ -100,10 +100,11 @@ def class_cc_schedule(game: str | None) -> dict[str, Any]:
     Class 2 waits for the DVE pre-training phase (the paper's fixed step
     count). Class 1, where the paper applies L_CC from the start, waits for
     the plateau of the mean episode length instead, and so does any other
-    game (including ``None``: no game): L_CC from the first update collapsed
-    the attention to one head and the policy on CoinRun (2 of 2 seeds) and on
-    the multi-scene testbed (3 of 3), while the plateau trigger learned as
-    well as DVE (README, "The L_CC schedule of class-1 games").
+    game (including ``None``: no game): L_CC from the first update lost the
+    policy on CoinRun (returns 2.3 and 0.0 against 4.5-5.1 with a DVE phase
+    first, 2 seeds) and on the multi-scene testbed (3 of 3 seeds), while the
+    plateau trigger learned as well as DVE (README, "The L_CC schedule of
+    class-1 games").
     """
     if game is not None and game_class(game) == 2:
         return {"cc_schedule": "after", "cc_after_env_steps": CLASS_2_PRETRAIN_ENV_STEPS}

@@ -70,7 +70,11 @@ def test_the_top_level_folder_is_the_shipped_package_data():
     # `rllib example get X` after a wheel install read the same files.
     assert TUNED.resolve() == EXAMPLES_DIR
     assert set(example_names()) == {p.stem for p in YAMLS}
-    assert example_path("plunder_dve") == example_path("plunder_dve.yaml") == TUNED.resolve() / "plunder_dve.yaml"
+    assert (
+        example_path("plunder_dve")
+        == example_path("plunder_dve.yaml")
+        == TUNED.resolve() / "plunder_dve.yaml"
+    )
 
 
 def test_an_unknown_example_name_suggests_the_close_ones():

@@ -20,9 +20,9 @@
 # 0.5 * vf_coef 0.5). The README's ppo2 table lists every detail.
 # Sparse DVE, class 1 (coinrun, caveflyer, climber, jumper): the paper applies
 # L_CC from the start; here it starts once the mean episode length plateaus
-# (not before 10M env steps), because from the first update it collapsed the
-# attention and the policy on CoinRun and on the testbed (README, "The L_CC
-# schedule of class-1 games"). dve_cc_schedule: always restores the paper's.
+# (not before 10M env steps), because from the first update it lost the
+# policy on CoinRun and on the testbed (README, "The L_CC schedule of class-1
+# games"). dve_cc_schedule: always restores the paper's reading.
 fruitbot-dve:
   env: procgen
   run: DVEPPO

@@ -27,9 +27,9 @@ from dve_rllib.variants import (  # noqa: E402
     PAPER_ENVS_PER_WORKER,
     PAPER_GAMES,
     PAPER_MINIBATCHES,
+    PAPER_NUM_HEADS,
     PAPER_PPO,
     PAPER_ROLLOUT_STEPS,
-    PAPER_NUM_HEADS,
     PAPER_TOTAL_ENV_STEPS,
     VARIANT_SLUGS,
     config_keys,
@@ -60,9 +60,9 @@ HEADER = """\
 # 0.5 * vf_coef 0.5). The README's ppo2 table lists every detail.
 # Sparse DVE, class 1 (coinrun, caveflyer, climber, jumper): the paper applies
 # L_CC from the start; here it starts once the mean episode length plateaus
-# (not before 10M env steps), because from the first update it collapsed the
-# attention and the policy on CoinRun and on the testbed (README, "The L_CC
-# schedule of class-1 games"). dve_cc_schedule: always restores the paper's.
+# (not before 10M env steps), because from the first update it lost the
+# policy on CoinRun and on the testbed (README, "The L_CC schedule of class-1
+# games"). dve_cc_schedule: always restores the paper's reading.
 """
 
 

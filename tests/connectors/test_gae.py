@@ -22,7 +22,6 @@ def _short_cartpole(config):
     return gym.make("CartPole-v1", max_episode_steps=25)
 
 
-
 def _config(use_lstm: bool, value_head: str) -> DVEPPOConfig:
     return (
         DVEPPOConfig()

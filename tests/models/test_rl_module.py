@@ -68,7 +68,9 @@ def test_lstm_state_carries_across_sequence_boundaries():
     )
     # And the state really matters: a zero state gives different outputs.
     fresh = {Columns.OBS: second[Columns.OBS], Columns.STATE_IN: first[Columns.STATE_IN]}
-    assert not torch.allclose(module.forward_train(fresh)[DVEColumns.ALPHA], out_second[DVEColumns.ALPHA])
+    assert not torch.allclose(
+        module.forward_train(fresh)[DVEColumns.ALPHA], out_second[DVEColumns.ALPHA]
+    )
 
 
 def test_padded_steps_skip_the_cnn_without_changing_valid_outputs():
