@@ -250,7 +250,6 @@ def _connected_ray() -> Iterator[None]:
         yield
         return
     loopback_environment()
-    os.environ.setdefault("RAY_AUTH_MODE", "token")  # Ray's default, named: no warning
     ray.init(address="local", _node_ip_address=LOOPBACK, include_dashboard=False)
     try:
         yield

@@ -8,7 +8,6 @@ argparse copies the actions of a parent into every child.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -88,8 +87,10 @@ def init_ray(args: argparse.Namespace, **init_kwargs: Any) -> None:
 
     ``address="local"`` matters: a plain ``ray.init()`` silently joins any
     cluster that ``ray start`` left running on this machine (someone else's).
-    The local instance uses token authentication, Ray's default, named so that
-    Ray does not warn about it; for a joined cluster RAY_AUTH_MODE decides.
+    Token authentication is left to Ray and RAY_AUTH_MODE, which Ray reads
+    when it is imported: setting the variable here, after the import, would
+    give the new head and this driver different modes, and the driver would
+    be refused. For a joined cluster RAY_AUTH_MODE decides as well.
     """
     import ray
 
@@ -98,7 +99,6 @@ def init_ray(args: argparse.Namespace, **init_kwargs: Any) -> None:
     if args.ray_address is not None:
         ray.init(address=args.ray_address, **init_kwargs)
         return
-    os.environ.setdefault("RAY_AUTH_MODE", "token")
     ray.init(
         address="local",
         num_cpus=args.ray_num_cpus,

@@ -209,3 +209,44 @@ def test_bad_env_config_fails_with_the_env_error_and_nonzero_exit(ray_cluster, t
     )
     assert done.returncode != 0
     assert "env_name" in done.stderr and "plundr" in done.stderr and "not allowed" in done.stderr
+
+
+def test_without_ray_address_it_starts_and_stops_its_own_loopback_instance(tmp_path):
+    # The README's first command takes this path (no --ray-address): a new local
+    # instance that the driver must be able to join, whatever auth mode Ray picks.
+    env = {k: v for k, v in __import__("os").environ.items() if k != "RAY_AUTH_MODE"}
+    config = {
+        "num_env_runners": 0,
+        "train_batch_size_per_learner": 256,
+        "minibatch_size": 128,
+        "num_epochs": 1,
+    }
+    completed = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dve_rllib.cli.main",
+            "train",
+            "--algo",
+            "PPO",
+            "--env",
+            "CartPole-v1",
+            "--stop",
+            '{"training_iteration": 1}',
+            "--config",
+            json.dumps(config),
+            "--ray-num-cpus",
+            "1",
+            "--storage-path",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=REPO,
+        env=env,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    assert "trained 1 iteration(s)" in completed.stdout
+    assert "InvalidAuthToken" not in completed.stdout + completed.stderr
+    assert (tmp_path / "PPO_CartPole-v1").is_dir()
