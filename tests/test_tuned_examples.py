@@ -80,3 +80,15 @@ def test_the_top_level_folder_is_the_shipped_package_data():
 def test_an_unknown_example_name_suggests_the_close_ones():
     with pytest.raises(KeyError, match="plunder_dve"):
         example_path("plunder_dev")
+
+
+def test_the_k1_k2_search_switches_cc_on_before_ashas_first_cut():
+    [spec] = experiment.parse_experiments(
+        experiment.load_yaml(TUNED / "coinrun_k1_k2_search.yaml"), "search"
+    )
+    config = spec.config
+    assert config["dve_cc_schedule"] == "after"
+    assert set(config["dve_k1"]) == {"loguniform"} and set(config["dve_k2"]) == {"choice"}
+    scheduler_name, scheduler_args = spec.scheduler
+    assert scheduler_args["grace_period"] > config["dve_cc_after_env_steps"]
+    assert not any(key.startswith("dve_plateau_") for key in config)
