@@ -1,9 +1,8 @@
 """The plain parts import no Ray; registration is one explicit call."""
 
-import subprocess
-import sys
-
 import pytest
+
+from tests.fresh_interpreter import modules_loaded_by, top_level
 
 #: Modules that must stay free of Ray (and so of RLlib and Tune).
 RAY_FREE = (
@@ -18,36 +17,22 @@ RAY_FREE = (
 )
 
 
-def _ray_modules_after_import(module: str) -> list[str]:
-    # A fresh interpreter: this one has Ray loaded already by other tests.
-    code = (
-        f"import sys, {module}; "
-        "print(sorted(m for m in sys.modules if m == 'ray' or m.startswith('ray.')))"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout
-    return eval(out)  # a printed list of str
-
-
 @pytest.mark.parametrize("module", RAY_FREE)
 def test_module_imports_no_ray(module):
-    assert _ray_modules_after_import(module) == []
+    assert top_level(modules_loaded_by(f"import {module}"), ("ray",)) == []
 
 
 def test_the_algorithm_package_imports_rllib_and_registers():
-    # The control: the check above would see RLlib if it were imported.
+    # The control: the check above would see RLlib if it were imported. The
+    # registration is asserted in the child, so a failure is its traceback.
     code = (
-        "import dve_rllib.algorithms; "
-        "from ray.tune.registry import ENV_CREATOR, TRAINABLE_CLASS, _global_registry; "
-        "print(_global_registry.contains(TRAINABLE_CLASS, 'DVEPPO'), "
-        "_global_registry.contains(ENV_CREATOR, 'procgen'), "
-        "_global_registry.contains(ENV_CREATOR, 'dve_testbed'))"
+        "import dve_rllib.algorithms\n"
+        "from ray.tune.registry import ENV_CREATOR, TRAINABLE_CLASS, _global_registry\n"
+        "assert _global_registry.contains(TRAINABLE_CLASS, 'DVEPPO')\n"
+        "assert _global_registry.contains(ENV_CREATOR, 'procgen')\n"
+        "assert _global_registry.contains(ENV_CREATOR, 'dve_testbed')"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout.split()
-    assert out == ["True", "True", "True"]
+    assert "ray.rllib" in modules_loaded_by(code)
 
 
 def test_package_attributes_load_lazily():
@@ -69,12 +54,5 @@ def test_package_attributes_load_lazily():
     ],
 )
 def test_layers_import_only_downwards(module, forbidden):
-    code = (
-        f"import sys, {module}; print(sorted(m for m in sys.modules if m.startswith('dve_rllib')))"
-    )
-    loaded = eval(
-        subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, check=True
-        ).stdout
-    )
+    loaded = sorted(m for m in modules_loaded_by(f"import {module}") if m.startswith("dve_rllib"))
     assert not [m for m in loaded if m.startswith(forbidden)], loaded

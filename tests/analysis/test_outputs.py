@@ -6,8 +6,6 @@ import io
 import json
 import os
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -22,6 +20,7 @@ from dve_rllib.analysis.outputs import (
     write_files,
 )
 from tests.analysis.synthetic import PNG_SIGNATURE
+from tests.fresh_interpreter import modules_loaded_by, top_level
 
 
 def test_check_out_dir_refuses_files_and_creates_nothing(tmp_path):
@@ -104,12 +103,6 @@ def test_figure_png_keeps_the_figure_size_unless_cropped():
 
 
 def test_the_analysis_package_imports_neither_ray_nor_torch():
-    code = (
-        "import sys, dve_rllib.analysis, dve_rllib.analysis.outputs, dve_rllib.analysis.errors; "
-        "print(sorted(m for m in ('ray', 'torch', 'matplotlib', 'sklearn') if m in sys.modules))"
-    )
-    completed = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60
-    )
-    assert completed.returncode == 0, completed.stderr
-    assert completed.stdout.strip() == "[]"
+    code = "import dve_rllib.analysis, dve_rllib.analysis.outputs, dve_rllib.analysis.errors"
+    heavy = ("ray", "torch", "matplotlib", "sklearn")
+    assert top_level(modules_loaded_by(code), heavy) == []

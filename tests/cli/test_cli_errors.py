@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.cli.main import main
+from tests.cli.in_process import rllib
+from tests.fresh_interpreter import modules_loaded_by, top_level
 
 GOOD = """\
 cartpole:
@@ -29,16 +30,6 @@ cartpole:
     minibatch_size: 64
     num_epochs: 1
 """
-
-
-def rllib(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    """Runs `rllib ARGS` in this process: (exit status, stdout, stderr)."""
-    try:
-        status = main(list(args))
-    except SystemExit as done:  # argparse's usage errors and --help
-        status = done.code
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def ray_started() -> bool:
@@ -93,15 +84,8 @@ def test_help(tmp_path: Path) -> None:
 
 def test_building_the_parser_imports_no_ray(tmp_path: Path) -> None:
     # `rllib --help` must stay fast: nothing below the parser imports Ray.
-    code = (
-        "import dve_rllib.cli.main, sys; dve_rllib.cli.main.build_parser(); "
-        "print(any(m == 'ray' or m.startswith('ray.') for m in sys.modules))"
-    )
-    completed = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
-    )
-    assert completed.returncode == 0, completed.stderr
-    assert completed.stdout.strip() == "False"
+    code = "import dve_rllib.cli.main; dve_rllib.cli.main.build_parser()"
+    assert top_level(modules_loaded_by(code, cwd=str(tmp_path)), ("ray",)) == []
 
 
 def test_bad_file_exits_2_with_one_line_and_starts_nothing(tmp_path: Path) -> None:

@@ -5,29 +5,23 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 
 import pytest
 
 from dve_rllib.cli.main import main
+from tests.fresh_interpreter import modules_loaded_by, top_level
 
 
 def test_building_the_parsers_imports_neither_ray_nor_torch_sklearn_or_matplotlib():
     code = (
-        "import argparse, sys\n"
+        "import argparse\n"
         "from dve_rllib.cli import analyze, evaluate, results\n"
         "commands = argparse.ArgumentParser().add_subparsers()\n"
         "for module in (evaluate, results, analyze):\n"
         "    module.add_parser(commands)\n"
-        "heavy = ('ray', 'torch', 'sklearn', 'matplotlib', 'pandas')\n"
-        "print(sorted(m for m in heavy if m in sys.modules))\n"
     )
-    completed = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60
-    )
-    assert completed.returncode == 0, completed.stderr
-    assert completed.stdout.strip() == "[]"
+    heavy = ("ray", "torch", "sklearn", "matplotlib", "pandas")
+    assert top_level(modules_loaded_by(code), heavy) == []
 
 
 def test_missing_path_and_non_checkpoint_exit_2(tmp_path, capsys):

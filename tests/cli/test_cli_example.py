@@ -7,17 +7,8 @@ from pathlib import Path
 import pytest
 
 from dve_rllib.cli.example import example_title
-from dve_rllib.cli.main import main
 from dve_rllib.tuned_examples import example_names, example_path
-
-
-def rllib(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        status = main(list(args))
-    except SystemExit as done:
-        status = done.code
-    out, err = capsys.readouterr()
-    return status, out, err
+from tests.cli.in_process import rllib
 
 
 def test_list_names_every_example_with_its_title(capsys: pytest.CaptureFixture[str]) -> None:

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from dve_rllib.cli import train
-from dve_rllib.cli.main import build_parser, main
+from dve_rllib.cli.main import build_parser
+from tests.cli.in_process import rllib
 
 GOOD = textwrap.dedent(
     """\
@@ -34,15 +35,6 @@ GOOD = textwrap.dedent(
         num_epochs: 1
     """
 )
-
-
-def rllib(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        status = main(list(args))
-    except SystemExit as done:
-        status = done.code
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def prepared(*args: str) -> list:
