@@ -123,9 +123,7 @@ class DVEPPOConfig(PPOConfig):
             "reward_normalization": reward_normalization,
             "reward_clip": reward_clip,
         }
-        for name, value in options.items():
-            if value is not NotProvided:
-                setattr(self, name, value)
+        _set_provided(self, options)
         return self
 
     def dve(
@@ -161,9 +159,7 @@ class DVEPPOConfig(PPOConfig):
         """
         options = dict(locals())
         options.pop("self")
-        for name, value in options.items():
-            if value is not NotProvided:
-                setattr(self, f"dve_{name}", value)
+        _set_provided(self, options, prefix="dve_")
         return self
 
     @override(PPOConfig)
@@ -353,6 +349,13 @@ def _navigation_efficiencies(result: dict) -> dict[str, float]:
             )
             out[f"{name}_navigation_efficiency_x1e-2"] = efficiency * NAV_EFFICIENCY_DISPLAY_SCALE
     return out
+
+
+def _set_provided(config: Any, options: dict[str, Any], prefix: str = "") -> None:
+    """Sets ``prefix + name`` for each option that is not RLlib's ``NotProvided``."""
+    for name, value in options.items():
+        if value is not NotProvided:
+            setattr(config, prefix + name, value)
 
 
 def _is_finite_number(value: Any) -> bool:

@@ -393,16 +393,10 @@ def train_and_measure(
 
 
 def _value_scale(algo: Any) -> float:
-    """sqrt(var + 1e-8) of the reward normaliser of the (local) env runner that trained."""
-    from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
+    """The reward normaliser's scale on the (local) env runner that trained."""
+    from dve_rllib.connectors.reward_normalization import env_runner_stats, reward_scale
 
-    from dve_rllib.connectors.reward_normalization import EPSILON
-
-    state = algo.env_runner_group.local_env_runner.get_state(
-        components=COMPONENT_ENV_TO_MODULE_CONNECTOR
-    )
-    stats = state[COMPONENT_ENV_TO_MODULE_CONNECTOR]["NormalizeRewards"]["stats"]
-    return float(np.sqrt(stats["var"] + EPSILON))
+    return reward_scale(env_runner_stats(algo.env_runner_group.local_env_runner))
 
 
 def run_study(

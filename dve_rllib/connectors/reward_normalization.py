@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 from ray.rllib.connectors.connector_v2 import ConnectorV2
+from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
 from ray.rllib.utils.annotations import override
 
 from dve_rllib.running_stats import RunningMeanStd
@@ -99,7 +100,7 @@ class NormalizeRewards(ConnectorV2):
             returns = np.array([ret for _, _, ret in pending])
             self._stats.update(returns)
             self._delta.update(returns)
-            scale = 1.0 / math.sqrt(self._stats.var + EPSILON)
+            scale = 1.0 / reward_scale(self._stats.to_state())
             for record, reward, _ in pending:
                 record["rewards"].append(float(np.clip(reward * scale, -self.clip, self.clip)))
         return batch
@@ -168,3 +169,18 @@ class UseNormalizedRewards(ConnectorV2):
             else:
                 buffer.data = lookback + list(record["rewards"])
         return batch
+
+
+def reward_scale(stats: dict[str, float]) -> float:
+    """sqrt(var + 1e-8): what rewards are divided by (and normalised values multiplied by)."""
+    return math.sqrt(stats["var"] + EPSILON)
+
+
+def env_runner_stats(env_runner: Any) -> dict[str, float]:
+    """The statistics an env runner's NormalizeRewards piece scales with, from its state.
+
+    The same state the algorithm checkpoints; a module-level function, so that
+    ``EnvRunnerGroup.foreach_env_runner`` can send it to remote env runners.
+    """
+    state = env_runner.get_state(components=COMPONENT_ENV_TO_MODULE_CONNECTOR)
+    return state[COMPONENT_ENV_TO_MODULE_CONNECTOR][NormalizeRewards.__name__]["stats"]

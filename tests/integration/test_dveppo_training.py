@@ -68,15 +68,11 @@ def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
 
 def _reward_normalization_stats(algo, remote=False):
     """The NormalizeRewards statistics of the local env runner, or of each remote one."""
-    from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
-
-    def stats(runner):
-        state = runner.get_state(components=COMPONENT_ENV_TO_MODULE_CONNECTOR)
-        return state[COMPONENT_ENV_TO_MODULE_CONNECTOR]["NormalizeRewards"]["stats"]
+    from dve_rllib.connectors.reward_normalization import env_runner_stats
 
     if remote:
-        return algo.env_runner_group.foreach_env_runner(stats, local_env_runner=False)
-    return stats(algo.env_runner_group.local_env_runner)
+        return algo.env_runner_group.foreach_env_runner(env_runner_stats, local_env_runner=False)
+    return env_runner_stats(algo.env_runner_group.local_env_runner)
 
 
 def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session, tmp_path):
