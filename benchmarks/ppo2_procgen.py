@@ -1,6 +1,6 @@
-"""Short CoinRun runs for the ppo2 fidelity checks: the critic's loss and the class-1 L_CC schedule.
+"""Short CoinRun runs for the ppo2 fidelity checks: the critic's loss, the L_CC schedule, the CNN dtype.
 
-Two studies, each a grid of configurations x seeds, one training at a time
+Three studies, each a grid of configurations x seeds, one training at a time
 on a loopback 2-CPU Ray head (CoinRun easy, 500 levels, 1 env runner x 16
 envs, batch 2048, minibatch 512, 1 epoch, bfloat16 CNN to fit the budget):
 
@@ -14,9 +14,14 @@ envs, batch 2048, minibatch 512, 1 epoch, bfloat16 CNN to fit the budget):
   ``after``, with the plateau rule and the pre-training phase scaled to the
   budget (see ``SCHEDULES``). Reported: final return, attention confusion,
   the largest head share and the switch step.
+* ``precision``: the PPO baseline (scalar critic, ppo2's defaults) with the
+  CNN in float32 vs bfloat16 autocast, same seeds: the evidence that the
+  bfloat16 default (where the hardware has it) does not change learning.
+  Reported: final return and explained variance, as for ``critic``.
 
     python benchmarks/ppo2_procgen.py --study critic --seeds 0 1 --env-steps 24000
     python benchmarks/ppo2_procgen.py --study schedule --seeds 0 1 --env-steps 60000
+    python benchmarks/ppo2_procgen.py --study precision --seeds 0 1 --env-steps 24000
 
 Writes ``benchmarks/out/ppo2_<study>.json`` (every iteration of every run)
 and ``ppo2_<study>.png`` (return curves, mean and min-max over seeds), and
@@ -56,6 +61,9 @@ SCHEDULES = {
     },
     "after": {"cc_schedule": "after", "cc_after_env_steps": 30_000},
 }
+#: (label, cnn_compute_dtype) of the precision study.
+PRECISIONS = {"float32": "float32", "bfloat16": "bfloat16"}
+STUDIES = {"critic": CRITICS, "schedule": SCHEDULES, "precision": PRECISIONS}
 LAST_K = 5
 
 
@@ -69,8 +77,12 @@ def build_config(study: str, label: str, seed: int):
         "level_split": "train",
     }
     ppo = {**variants.PAPER_PPO, "num_epochs": 1}
+    # The critic and schedule studies ran with the bfloat16 CNN (a CPU with AVX512-BF16).
+    dtype = PRECISIONS[label] if study == "precision" else "bfloat16"
     if study == "critic":
         ppo |= CRITICS[label]
+        options = variants.dve_options("ppo")
+    elif study == "precision":
         options = variants.dve_options("ppo")
     else:
         options = variants.dve_options("sparse_dve", cc_schedule=SCHEDULES[label])
@@ -86,7 +98,7 @@ def build_config(study: str, label: str, seed: int):
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=2048, minibatch_size=512)
         .update_from_dict(ppo)  # YAML-style keys (`lambda`), as the tuned examples
-        .rl_module(model_config={"max_seq_len": 32, "cnn_compute_dtype": "bfloat16"})
+        .rl_module(model_config={"max_seq_len": 32, "cnn_compute_dtype": dtype})
         .dve(**options)
         .debugging(seed=seed)
     )
@@ -152,7 +164,7 @@ def summary(study: str, runs: list[dict[str, Any]]) -> str:
     from dve_rllib.analysis.outputs import markdown_table
 
     labels = list(dict.fromkeys(run["config"] for run in runs))
-    columns = ["return", "vf_explained_var"] if study == "critic" else ["return", "confusion"]
+    columns = ["return", "confusion"] if study == "schedule" else ["return", "vf_explained_var"]
     rows = []
     for label in labels:
         group = [run for run in runs if run["config"] == label]
@@ -203,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--study", choices=("critic", "schedule"), required=True)
+    parser.add_argument("--study", choices=tuple(STUDIES), required=True)
     parser.add_argument("--configs", nargs="+", help="a subset of the study's configurations")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--env-steps", type=int, default=60_000)
@@ -220,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         plot(args.study, runs, runs_path.with_suffix(".png"))
         print(summary(args.study, runs))
         return 0
-    table = CRITICS if args.study == "critic" else SCHEDULES
+    table = STUDIES[args.study]
     configs = args.configs or list(table)
     unknown = [c for c in configs if c not in table]
     if unknown:

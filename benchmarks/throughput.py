@@ -1,4 +1,4 @@
-"""PPO training throughput (env steps sampled and trained per second) on ProcGen.
+"""PPO training throughput (env steps sampled and trained per second) on ProcGen, against its bound.
 
 Runs, in one process and on one local Ray cluster bound to 127.0.0.1, the
 same PPO setting with several RLModules and reports the median over the timed
@@ -7,16 +7,38 @@ iterations (the first iterations are warm-up):
 - ``stock``: RLlib's default PPO module (DefaultModelConfig with RLlib's
   default conv filters for 64x64 frames and an LSTM 256; frames cast to float
   inside, as the stock encoder needs);
-- ``scalar``: this project's IMPALA CNN-LSTM with the scalar critic (PPO baseline);
-- ``dve``: the same with the DVE critic (N_b = 3) and L_CC on;
-- ``scalar_bf16``: ``scalar`` with the CNN under bfloat16 autocast (opt-in
-  ``model_config["cnn_compute_dtype"]``).
+- ``scalar``: this project's IMPALA CNN-LSTM with the scalar critic (PPO
+  baseline), float32 CNN, values for GAE from the rollout (DVEPPO's default);
+- ``scalar_value_pass``: ``scalar`` with ``values_from_rollout=False`` (RLlib's
+  way: a value pass over the train batch on the learner, in row chunks);
+- ``dve``: ``scalar`` with the DVE critic (N_b = 3) and L_CC on;
+- ``scalar_compile``: ``scalar`` with RLlib's ``torch_compile_learner`` (a trial);
+- ``scalar_bf16`` / ``dve_bf16``: with the CNN under bfloat16 autocast
+  (``cnn_compute_dtype: bfloat16``; the default ``auto`` picks it only on
+  hardware with native bfloat16, and the JSON says what it picked here).
 
-Setting: coinrun easy, train batch 2048,
-minibatch 512, 1 epoch, 2 env runners x 16 envs, max_seq_len 32.
+Each project variant's throughput is also given as a fraction of its
+plain-torch bound (``benchmarks/roofline.py``'s ``measure_bound``, same model,
+dtype and setting, measured in this process before Ray starts): the bound
+with values from the rollout is the target's denominator.
 
-    python benchmarks/throughput.py                 # all three, JSON to benchmarks/out/
+Phases of an iteration (medians over the timed iterations):
+``sampling_s`` / ``learner_update_s`` / ``weight_sync_s`` are timed here
+around PPO's three calls; inside the env runners, env stepping, module
+inference and the two connector pipelines are RLlib's own per-step timers
+(means) times the steps per env runner, and ``episode_bookkeeping_s`` is the
+rest of ``sample()``; inside the learner, the project's timers
+(``DVELearnerMixin``): learner connector, forward, loss, backward, gradient
+clipping, optimizer, per iteration.
+
+Setting (default): coinrun easy, train batch 2048, minibatch 512, 1 epoch,
+2 env runners x 16 envs, max_seq_len 32. ``--paper-scale``: the paper's
+per-learner setting, 64 envs x 256 steps (2 env runners x 32 envs, train
+batch 16384), 3 epochs, 8 minibatches.
+
+    python benchmarks/throughput.py                          # JSON to benchmarks/out/throughput.json
     python benchmarks/throughput.py --variants dve scalar --iterations 8
+    python benchmarks/throughput.py --paper-scale --variants scalar dve --warmup 0 --iterations 2
 
 An iteration's wall time covers sampling, the GAE pass and the SGD update
 (PPO samples and learns in turn), so steps/s = train batch / iteration time.
@@ -33,13 +55,36 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-VARIANTS = ("stock", "scalar", "dve", "scalar_bf16")
+#: variant -> (value head, CNN dtype, values from the rollout); "stock" is RLlib's module.
+PROJECT_VARIANTS = {
+    "scalar": ("scalar", "float32", True),
+    "scalar_value_pass": ("scalar", "float32", False),
+    "dve": ("dve", "float32", True),
+    "scalar_bf16": ("scalar", "bfloat16", True),
+    "dve_bf16": ("dve", "bfloat16", True),
+    # The trial of RLlib's torch_compile_learner (torch.compile of the learner's update).
+    "scalar_compile": ("scalar", "float32", True),
+}
+VARIANTS = ("stock", *PROJECT_VARIANTS)
+DEFAULT_VARIANTS = ("stock", "scalar", "scalar_value_pass", "dve", "scalar_bf16")
+
+
+def module_config(variant: str) -> tuple[dict, dict, dict]:
+    """(model_config, .dve() options, .training() options) of a project variant."""
+    value_head, dtype, from_rollout = PROJECT_VARIANTS[variant]
+    model_config = {"max_seq_len": 32, "cnn_compute_dtype": dtype}
+    if value_head == "scalar":
+        dve = {"value_head": "scalar", "cc_schedule": "off"}
+    else:
+        dve = {"value_head": "dve", "num_heads": 3, "cc_schedule": "always"}
+    return model_config, dve, {"values_from_rollout": from_rollout}
 
 
 def build_config(variant: str, args: argparse.Namespace):
@@ -64,22 +109,20 @@ def build_config(variant: str, args: argparse.Namespace):
             ),
         )
     else:
-        model_config = {"max_seq_len": 32}
-        if variant.endswith("_bf16"):
-            model_config["cnn_compute_dtype"] = "bfloat16"
-        config = DVEPPOConfig().rl_module(model_config=model_config)
-        if variant.startswith("scalar"):
-            config = config.dve(value_head="scalar", cc_schedule="off")
-        else:
-            config = config.dve(value_head="dve", num_heads=3, cc_schedule="always")
+        model_config, dve, training = module_config(variant)
+        config = DVEPPOConfig().rl_module(model_config=model_config).dve(**dve)
+        config = config.training(**training)
+        if variant.endswith("_compile"):
+            config = config.framework(torch_compile_learner=True)
     return (
         config.environment("procgen", env_config=env_config)
         .env_runners(
-            num_env_runners=2,
-            num_envs_per_env_runner=16,
+            num_env_runners=args.env_runners,
+            num_envs_per_env_runner=args.envs // args.env_runners,
+            rollout_fragment_length=args.train_batch // args.envs,
             gym_env_vectorize_mode="vector_entry_point",
         )
-        .learners(num_learners=0)
+        .learners(num_learners=0, num_gpus_per_learner=1 if args.gpu else 0)
         .training(
             train_batch_size_per_learner=args.train_batch,
             minibatch_size=args.minibatch,
@@ -117,81 +160,328 @@ def _stock_module_class():
     return StockFloatObsModule
 
 
-def measure(variant: str, args: argparse.Namespace) -> dict:
-    algo = build_config(variant, args).build_algo()
-    times, phases, learner_threads = [], [], None
-    try:
-        for i in range(args.warmup + args.iterations):
+class PhaseClock:
+    """Wall time of PPO's three calls in ``training_step``, per algorithm, summed per iteration.
+
+    ``sampling_s`` wraps PPO's module-level ``synchronous_parallel_sample``
+    (one patch for all algorithms: the one that trains is ``current``);
+    ``learner_update_s`` and ``weight_sync_s`` wrap each algorithm's own
+    learner group and env-runner group.
+    """
+
+    PHASES = ("sampling_s", "learner_update_s", "weight_sync_s")
+
+    def __init__(self):
+        import ray.rllib.algorithms.ppo.ppo as ppo_module
+
+        self.current: str | None = None
+        self.seconds: dict[str, dict[str, float]] = {}
+        self._ppo_module = ppo_module
+        self._sample = ppo_module.synchronous_parallel_sample
+        ppo_module.synchronous_parallel_sample = self._timed(None, "sampling_s", self._sample)
+
+    def attach(self, name: str, algo) -> None:
+        self.seconds[name] = dict.fromkeys(self.PHASES, 0.0)
+        group = algo.learner_group
+        group.update = self._timed(name, "learner_update_s", group.update)
+        runners = algo.env_runner_group
+        runners.sync_weights = self._timed(name, "weight_sync_s", runners.sync_weights)
+
+    def _timed(self, name, phase, fn):
+        def timed(*args, **kwargs):
             start = time.perf_counter()
-            result = algo.train()
-            elapsed = time.perf_counter() - start
-            if i >= args.warmup:
-                times.append(elapsed)
-                timers = result.get("timers", {})
-                phases.append(
-                    {
-                        "sampling_s": timers.get("env_runner_sampling_timer"),
-                        "learner_update_s": timers.get("learner_update_timer"),
-                    }
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds[name or self.current][phase] += time.perf_counter() - start
+
+        return timed
+
+    def take(self, name: str) -> dict[str, float]:
+        out, self.seconds[name] = self.seconds[name], dict.fromkeys(self.PHASES, 0.0)
+        return out
+
+    def close(self) -> None:
+        self._ppo_module.synchronous_parallel_sample = self._sample
+
+
+def inner_phases(result: dict, steps_per_runner: int) -> dict[str, float | None]:
+    """The env runners' and the learner's phases of one iteration, from its result dict."""
+    runners = result.get("env_runners", {})
+
+    def per_step(*keys):
+        node = runners
+        for key in keys:
+            node = node.get(key, {}) if isinstance(node, dict) else {}
+        return node if isinstance(node, (int, float)) else None
+
+    phases: dict[str, float | None] = {}
+    for name, keys in (
+        ("env_step_s", ("env_step_timer",)),
+        ("module_inference_s", ("rlmodule_inference_timer",)),
+        ("env_to_module_connector_s", ("env_to_module_connector", "connector_pipeline_timer")),
+        ("module_to_env_connector_s", ("module_to_env_connector", "connector_pipeline_timer")),
+    ):
+        mean = per_step(*keys)
+        phases[name] = None if mean is None else mean * steps_per_runner
+    sample = per_step("sample")
+    known = [v for v in phases.values() if v is not None]
+    phases["env_runner_sample_s"] = sample
+    phases["episode_bookkeeping_s"] = (
+        None if sample is None or len(known) < 4 else max(0.0, sample - sum(known))
+    )
+    from dve_rllib.algorithms.dve_learner import DVE_TIMERS, LEARNER_PHASES
+
+    learner = result.get("learners", {}).get("__all_modules__", {}).get(DVE_TIMERS, {})
+    for name in LEARNER_PHASES:
+        key = name if name.startswith("learner") else f"learner_{name}"
+        phases[f"{key}_s"] = learner.get(f"{name}_s")
+    return phases
+
+
+def measure(variants: list[str], args: argparse.Namespace) -> list[dict]:
+    """Trains every variant's algorithm in turn, one iteration each per round.
+
+    Interleaved, not one variant after the other: the machine's speed drifts
+    by 10-30% over minutes (measured here), which one-after-the-other runs
+    would read as differences between the variants. All algorithms exist at
+    once (their idle env runners sleep; the head has 2 logical CPUs per
+    variant, this machine's 2 cores do the work one iteration at a time).
+    """
+    clock = PhaseClock()
+    algos: dict[str, Any] = {}
+    steps_per_runner = args.train_batch // args.envs
+    times = {v: [] for v in variants}
+    phases = {v: [] for v in variants}
+    try:
+        for variant in variants:
+            print(f"[{variant}] building ...", flush=True)
+            algos[variant] = build_config(variant, args).build_algo()
+            clock.attach(variant, algos[variant])
+        for i in range(args.warmup + args.iterations):
+            for variant, algo in algos.items():
+                clock.current = variant
+                clock.take(variant)
+                start = time.perf_counter()
+                result = algo.train()
+                elapsed = time.perf_counter() - start
+                outer = clock.take(variant)
+                if i >= args.warmup:
+                    times[variant].append(elapsed)
+                    phases[variant].append({**outer, **inner_phases(result, steps_per_runner)})
+                print(
+                    f"  round {i + 1}/{args.warmup + args.iterations} {variant}: {elapsed:.2f} s "
+                    f"(sampling {outer['sampling_s']:.2f}, learner "
+                    f"{outer['learner_update_s']:.2f}){' (warm-up)' if i < args.warmup else ''}",
+                    flush=True,
                 )
-            print(
-                f"  {variant}: iteration {i + 1}/{args.warmup + args.iterations} "
-                f"{elapsed:.2f} s{' (warm-up)' if i < args.warmup else ''}",
-                flush=True,
-            )
-        learner_threads = [
-            call.get()
-            for call in algo.learner_group.foreach_learner(
-                lambda learner: __import__("torch").get_num_threads()
+        devices = {
+            variant: [
+                call.get() for call in algo.learner_group.foreach_learner(_learner_device_report)
+            ]
+            for variant, algo in algos.items()
+        }
+    finally:
+        clock.close()
+        for algo in algos.values():
+            algo.stop()
+    results = []
+    for variant in variants:
+        median = statistics.median(times[variant])
+        results.append(
+            {
+                "variant": variant,
+                "iteration_seconds": times[variant],
+                "phases_per_iteration": phases[variant],
+                "phases_median_s": {
+                    key: statistics.median(values)
+                    for key in phases[variant][0]
+                    if (values := [p[key] for p in phases[variant] if p[key] is not None])
+                },
+                "median_iteration_seconds": median,
+                "env_steps_per_second": args.train_batch / median,
+                "learner_device": devices[variant],
+            }
+        )
+    return results
+
+
+def paired_ratio(results: dict[str, dict], numerator: str, denominator: str) -> float:
+    """Median over rounds of the iteration-time ratio (same round: same machine state)."""
+    pairs = zip(
+        results[numerator]["iteration_seconds"],
+        results[denominator]["iteration_seconds"],
+        strict=True,
+    )
+    return statistics.median(a / b for a, b in pairs)
+
+
+def _learner_device_report(learner) -> dict:
+    """The learner's device and, on a GPU, its peak memory (GiB) since the learner started."""
+    import torch
+
+    device = next(learner.module["default_policy"].parameters()).device
+    report = {"device": str(device)}
+    if device.type == "cuda":
+        report["gpu"] = torch.cuda.get_device_name(device)
+        report["max_memory_allocated_gib"] = torch.cuda.max_memory_allocated(device) / 2**30
+        report["max_memory_reserved_gib"] = torch.cuda.max_memory_reserved(device) / 2**30
+    return report
+
+
+def measure_bounds(variants, args) -> dict[str, dict]:
+    """The plain-torch bound of each distinct (model, dtype) among ``variants``."""
+    from benchmarks.roofline import measure_bound
+
+    bounds: dict[tuple, dict] = {}
+    for variant in variants:
+        if variant == "stock":
+            continue
+        model_config, dve, _ = module_config(variant)
+        key = (dve["value_head"], model_config["cnn_compute_dtype"])
+        if key in bounds:
+            continue
+        print(f"[bound] {key[0]} critic, {key[1]} CNN (plain torch) ...", flush=True)
+        head = {"value_head": "dve", "num_value_heads": 3} if key[0] == "dve" else {}
+        bounds[key] = measure_bound(
+            head,
+            dtype=key[1],
+            threads=2,
+            envs=args.envs,
+            steps=args.train_batch // args.envs,
+            epochs=args.epochs,
+            minibatches=args.train_batch // args.minibatch,
+            seq_len=32,
+            repeats=args.bound_repeats,
+            value_chunk_frames=(512,),
+        )
+    return {
+        variant: bounds[
+            (
+                module_config(variant)[1]["value_head"],
+                module_config(variant)[0]["cnn_compute_dtype"],
             )
         ]
-    finally:
-        algo.stop()
-    median = statistics.median(times)
-    return {
-        "variant": variant,
-        "iteration_seconds": times,
-        # RLlib's own timers (exponential moving averages, so they lag a little).
-        "rllib_phase_timers": phases,
-        "median_iteration_seconds": median,
-        "env_steps_per_second": args.train_batch / median,
-        "learner_torch_threads": learner_threads,
+        for variant in variants
+        if variant != "stock"
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+#: The issue's targets: fraction of the bound with values from the rollout, and DVE's overhead.
+TARGETS = {
+    "float32_fraction_of_bound": 0.85,
+    "bfloat16_fraction_of_bound": 0.75,
+    "dve_overhead": 0.03,
+}
+PAPER_SCALE = {"envs": 64, "train_batch": 64 * 256, "minibatch": 64 * 256 // 8, "epochs": 3}
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(DEFAULT_VARIANTS))
     parser.add_argument("--game", default="coinrun")
-    parser.add_argument("--iterations", type=int, default=6, help="timed iterations per variant")
+    parser.add_argument("--iterations", type=int, default=5, help="timed iterations per variant")
     parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--envs", type=int, default=32, help="envs over all env runners")
+    parser.add_argument("--env-runners", type=int, default=2)
+    parser.add_argument(
+        "--gpu", action="store_true", help="the learner on one GPU (the bound stays on the CPU)"
+    )
+    parser.add_argument(
+        "--num-cpus", type=int, default=2, help="CPUs of the local Ray head (this machine: 2)"
+    )
     parser.add_argument("--train-batch", type=int, default=2048)
     parser.add_argument("--minibatch", type=int, default=512)
     parser.add_argument("--epochs", type=int, default=1)
+    parser.add_argument(
+        "--paper-scale",
+        action="store_true",
+        help="64 envs x 256 steps, 3 epochs, 8 minibatches (overrides the four above)",
+    )
+    parser.add_argument(
+        "--bound-repeats", type=int, default=2, help="timed repeats of the bound, before and after"
+    )
+    parser.add_argument("--no-bound", action="store_true", help="skip the plain-torch bound")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "throughput.json")
     parser.add_argument(
         "--ray-address", default=None, help="join this cluster instead of starting one"
     )
     args = parser.parse_args(argv)
+    if args.paper_scale:
+        for key, value in PAPER_SCALE.items():
+            setattr(args, key, value)
+    for name in (
+        "iterations",
+        "envs",
+        "env_runners",
+        "num_cpus",
+        "train_batch",
+        "minibatch",
+        "epochs",
+        "bound_repeats",
+    ):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 1")
+    if args.warmup < 0:
+        parser.error(f"--warmup {args.warmup}: must be >= 0")
+    if args.envs % args.env_runners or args.train_batch % (args.envs * 32):
+        parser.error(
+            f"--envs {args.envs} / --train-batch {args.train_batch}: the envs must split over "
+            f"--env-runners {args.env_runners} and the batch must be envs x a multiple of 32 steps"
+        )
+    if args.train_batch % args.minibatch or args.minibatch % 32:
+        parser.error(
+            f"--minibatch {args.minibatch}: must divide --train-batch {args.train_batch} "
+            "and be a multiple of max_seq_len 32"
+        )
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from dve_rllib.models.precision import cpu_bfloat16_flags, resolve_compute_dtype
+
+    # Before Ray starts, in this process: the plain-torch bound of each model.
+    bounds = {} if args.no_bound else measure_bounds(args.variants, args)
 
     import ray
 
     from dve_rllib.ray_local import start_local_head
 
-    head = None if args.ray_address else start_local_head(num_cpus=2)
+    # Logical CPUs: each variant's env runners hold theirs while the others train.
+    num_cpus = max(args.num_cpus, args.env_runners * len(args.variants))
+    head = (
+        None
+        if args.ray_address
+        else start_local_head(num_cpus=num_cpus, num_gpus=1 if args.gpu else 0)
+    )
     ray.init(address=args.ray_address or head.address, log_to_driver=False)
-    results = []
     try:
-        for variant in args.variants:
-            print(f"[{variant}] building and training ...", flush=True)
-            results.append(measure(variant, args))
+        results = measure(list(args.variants), args)
     finally:
         ray.shutdown()
         if head is not None:
             head.stop()
+    # Again after training: the bound's drift over the run is part of its uncertainty.
+    bounds_after = {} if args.no_bound else measure_bounds(args.variants, args)
 
+    for result in results:
+        if result["variant"] not in bounds:
+            continue
+        measured = [bounds[result["variant"]], bounds_after[result["variant"]]]
+        result["bound"] = {
+            "with_rollout_values": statistics.fmean(
+                b["bound_with_rollout_values"] for b in measured
+            ),
+            "with_value_pass": statistics.fmean(b["bound_with_value_pass"] for b in measured),
+            "with_rollout_values_before_after": [b["bound_with_rollout_values"] for b in measured],
+            "phases_median_s_before_after": [b["phases_median_s"] for b in measured],
+        }
+        result["fraction_of_bound"] = (
+            result["env_steps_per_second"] / result["bound"]["with_rollout_values"]
+        )
     by_variant = {r["variant"]: r for r in results}
     report = {
         "setting": {
@@ -200,44 +490,70 @@ def main(argv: list[str] | None = None) -> int:
             "train_batch": args.train_batch,
             "minibatch": args.minibatch,
             "epochs": args.epochs,
-            "env_runners": 2,
-            "envs_per_env_runner": 16,
-            "timed_iterations": args.iterations,
-            "warmup_iterations": args.warmup,
+            "env_runners": args.env_runners,
+            "envs_per_env_runner": args.envs // args.env_runners,
+            "learner": "one GPU" if args.gpu else "CPU, in the driver process",
+            "steps_per_env": args.train_batch // args.envs,
+            "paper_scale": args.paper_scale,
+            "timed_rounds": args.iterations,
+            "order": "interleaved: one iteration of each variant per round",
+            "warmup_rounds": args.warmup,
         },
         "machine": {
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
+            "processor": _cpu_model(),
             "python": platform.python_version(),
+            "cpu_bfloat16_flags": cpu_bfloat16_flags(),
+            "cnn_compute_dtype_auto": resolve_compute_dtype("auto", "cpu"),
         },
         "git_commit": _git_commit(),
+        "targets": TARGETS,
         "results": results,
     }
+    # Ratios: medians over rounds of same-round ratios of iteration times.
     if "scalar" in by_variant and "dve" in by_variant:
-        report["dve_overhead"] = (
-            by_variant["dve"]["median_iteration_seconds"]
-            / by_variant["scalar"]["median_iteration_seconds"]
-            - 1
-        )
+        report["dve_overhead"] = paired_ratio(by_variant, "dve", "scalar") - 1
+    if "scalar" in by_variant and "scalar_value_pass" in by_variant:
+        report["rollout_values_speedup"] = paired_ratio(by_variant, "scalar_value_pass", "scalar")
     if "stock" in by_variant and "scalar" in by_variant:
-        report["scalar_over_stock_speed"] = (
-            by_variant["scalar"]["env_steps_per_second"]
-            / by_variant["stock"]["env_steps_per_second"]
-        )
+        report["scalar_over_stock_speed"] = paired_ratio(by_variant, "stock", "scalar")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
+    tmp = args.out.with_name(args.out.name + ".tmp")
+    tmp.write_text(json.dumps(report, indent=2))
+    os.replace(tmp, args.out)
 
-    print("\nvariant   median s/iter   env steps/s")
+    print("\nvariant             median s/iter   env steps/s   of bound")
     for r in results:
+        fraction = r.get("fraction_of_bound")
         print(
-            f"{r['variant']:<9} {r['median_iteration_seconds']:>13.2f} {r['env_steps_per_second']:>13.1f}"
+            f"{r['variant']:<19} {r['median_iteration_seconds']:>13.2f} "
+            f"{r['env_steps_per_second']:>13.1f}   "
+            + (f"{100 * fraction:5.1f}%" if fraction is not None else "  -")
         )
+    print("\nphases (median s per iteration):")
+    for r in results:
+        phases = ", ".join(f"{k[:-2]} {v:.2f}" for k, v in r["phases_median_s"].items())
+        print(f"  {r['variant']}: {phases}")
     if "dve_overhead" in report:
         print(f"DVE overhead vs scalar critic: {100 * report['dve_overhead']:+.1f}%")
+    if "rollout_values_speedup" in report:
+        print(f"values from the rollout / value pass: {report['rollout_values_speedup']:.2f}x")
     if "scalar_over_stock_speed" in report:
         print(f"IMPALA CNN-LSTM speed / stock model speed: {report['scalar_over_stock_speed']:.2f}")
+    print(f"cnn_compute_dtype 'auto' on this CPU: {report['machine']['cnn_compute_dtype_auto']}")
     print(f"written: {args.out}")
     return 0
+
+
+def _cpu_model() -> str | None:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
 
 
 def _git_commit() -> str | None:

@@ -187,8 +187,8 @@ class LocalHead:
         shutil.rmtree(self.temp_dir, ignore_errors=True)
 
 
-def start_local_head(num_cpus: int = 2, port: int | None = None) -> LocalHead:
-    """Starts a Ray head with ``num_cpus`` CPUs and no GPU, bound to 127.0.0.1."""
+def start_local_head(num_cpus: int = 2, port: int | None = None, num_gpus: int = 0) -> LocalHead:
+    """Starts a Ray head with ``num_cpus`` CPUs and ``num_gpus`` GPUs (default none), bound to 127.0.0.1."""
     loopback_environment()
     port = port or free_port()
     # A private temp dir (short: unix socket paths under it must stay below
@@ -203,7 +203,7 @@ def start_local_head(num_cpus: int = 2, port: int | None = None) -> LocalHead:
             "start",
             "--head",
             f"--num-cpus={num_cpus}",
-            "--num-gpus=0",
+            f"--num-gpus={num_gpus}",
             f"--node-ip-address={LOOPBACK}",
             f"--port={port}",
             f"--temp-dir={temp_dir}",

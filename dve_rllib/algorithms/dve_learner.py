@@ -8,14 +8,24 @@ its own loss. Whether L_CC is on is decided by the algorithm
 (:class:`~dve_rllib.algorithms.dve_algorithm.DVEAlgorithmMixin`) and pushed
 here with :meth:`set_cc_state`; ``always`` is on from the build. The
 confusion/contribution metrics are logged whether L_CC is on or not.
+
+It also times the phases of a learner update (``learners/__all_modules__/
+dve_timers/<phase>_s``, seconds summed over one training iteration): the
+learner connector pipeline (episodes to the train batch, GAE included), and
+per minibatch the forward pass, the loss, the backward pass, the gradient
+clipping and the optimizer step. ``benchmarks/throughput.py`` reads them.
+Under ``torch_compile_learner`` only the connector is timed (a timer inside
+the compiled step would break its graph).
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import torch
 from ray.rllib.core.columns import Columns
+from ray.rllib.utils.metrics import ALL_MODULES
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from dve_rllib.losses import confusion, confusion_contribution_loss, contribution, head_usage
@@ -28,6 +38,17 @@ DVE_CC_LOSS = "dve_cc_loss"
 DVE_CC_ACTIVE = "dve_cc_active"
 DVE_CC_SWITCH_ENV_STEP = "dve_cc_switch_env_step"
 DVE_HEAD_USAGE = "dve_head_usage_{}"
+# Learner-result keys (all modules) of the phase timers: (ALL_MODULES, DVE_TIMERS, phase + "_s").
+DVE_TIMERS = "dve_timers"
+LEARNER_PHASES = (
+    "learner_connector",
+    "minibatch_update",  # the next five together, per minibatch
+    "forward",
+    "loss",
+    "backward",
+    "gradient_clipping",
+    "optimizer",
+)
 
 
 class DVELearnerMixin:
@@ -37,6 +58,52 @@ class DVELearnerMixin:
         super().build()
         self._cc_active = self.config.dve_cc_schedule == "always"
         self._cc_switch_env_step = 0 if self._cc_active else -1
+
+    # --- phase timers ------------------------------------------------------------
+
+    def _log_seconds(self, phase: str, seconds: float) -> None:
+        self.metrics.log_value((ALL_MODULES, DVE_TIMERS, f"{phase}_s"), seconds, reduce="sum")
+
+    def _make_batch_if_necessary(self, training_data):
+        start = time.perf_counter()
+        try:
+            return super()._make_batch_if_necessary(training_data)
+        finally:
+            self._log_seconds("learner_connector", time.perf_counter() - start)
+
+    def _uncompiled_update(self, batch, **kwargs):
+        if self.config.torch_compile_learner:
+            return super()._uncompiled_update(batch, **kwargs)
+        start = time.perf_counter()
+        self._timed_in_update = 0.0
+        out = super()._uncompiled_update(batch, **kwargs)
+        total = time.perf_counter() - start
+        self._log_seconds("minibatch_update", total)
+        # forward_train runs between the timed steps: the rest is the forward pass.
+        self._log_seconds("forward", max(0.0, total - self._timed_in_update))
+        return out
+
+    def _timed_step(self, phase: str, step, *args, **kwargs):
+        if self.config.torch_compile_learner:
+            return step(*args, **kwargs)
+        start = time.perf_counter()
+        out = step(*args, **kwargs)
+        elapsed = time.perf_counter() - start
+        self._timed_in_update = getattr(self, "_timed_in_update", 0.0) + elapsed
+        self._log_seconds(phase, elapsed)
+        return out
+
+    def compute_losses(self, **kwargs):
+        return self._timed_step("loss", super().compute_losses, **kwargs)
+
+    def compute_gradients(self, *args, **kwargs):
+        return self._timed_step("backward", super().compute_gradients, *args, **kwargs)
+
+    def postprocess_gradients(self, *args, **kwargs):
+        return self._timed_step("gradient_clipping", super().postprocess_gradients, *args, **kwargs)
+
+    def apply_gradients(self, *args, **kwargs):
+        return self._timed_step("optimizer", super().apply_gradients, *args, **kwargs)
 
     def set_cc_state(self, active: bool, switch_env_step: int | None) -> None:
         self._cc_active = bool(active)

@@ -54,6 +54,8 @@ class DVEPPOConfig(DVEConfigMixin, PPOConfig):
         self.adam_epsilon = 1e-5
         self.reward_normalization = False
         self.reward_clip = 10.0
+        # Speed, not semantics: the advantages equal RLlib's either way (tested).
+        self.values_from_rollout = True
 
     @override(PPOConfig)
     def training(
@@ -64,6 +66,7 @@ class DVEPPOConfig(DVEConfigMixin, PPOConfig):
         adam_epsilon: float | None = NotProvided,
         reward_normalization: bool | None = NotProvided,
         reward_clip: float | None = NotProvided,
+        values_from_rollout: bool | None = NotProvided,
         **kwargs,
     ) -> DVEPPOConfig:
         """PPOConfig.training plus the ppo2 details where RLlib's PPO differs.
@@ -79,6 +82,11 @@ class DVEPPOConfig(DVEConfigMixin, PPOConfig):
                 std of each env's discounted return, gamma of this config); the
                 reported returns stay raw.
             reward_clip: normalised rewards are clipped to [-reward_clip, reward_clip].
+            values_from_rollout: True (default): the env runners' module also
+                computes V(s_t) while sampling and GAE uses those values (plus
+                one bootstrap value per chunk), with no value pass over the
+                train batch on the learner; False: RLlib's way, a value pass
+                (in cache-sized chunks). Same advantages either way.
         """
         super().training(**kwargs)
         options = {
@@ -87,6 +95,7 @@ class DVEPPOConfig(DVEConfigMixin, PPOConfig):
             "adam_epsilon": adam_epsilon,
             "reward_normalization": reward_normalization,
             "reward_clip": reward_clip,
+            "values_from_rollout": values_from_rollout,
         }
         set_provided(self, options)
         return self
@@ -111,10 +120,20 @@ class DVEPPOConfig(DVEConfigMixin, PPOConfig):
             value = getattr(self, name)
             if not is_finite_number(value) or value <= 0:
                 raise ValueError(f"{name} = {value!r}; must be a finite number > 0")
-        if not isinstance(self.reward_normalization, bool):
+        for name in ("reward_normalization", "values_from_rollout"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} = {getattr(self, name)!r}; must be true or false")
+        user_model_config = self._model_config if isinstance(self._model_config, dict) else {}
+        if "values_in_rollout" in user_model_config:
             raise ValueError(
-                f"reward_normalization = {self.reward_normalization!r}; must be true or false"
+                "model_config['values_in_rollout'] is set by the training option "
+                "values_from_rollout; use .training(values_from_rollout=...) or the "
+                "config key 'values_from_rollout' instead"
             )
+
+    @property
+    def _model_config_auto_includes(self) -> dict:
+        return super()._model_config_auto_includes | {"values_in_rollout": self.values_from_rollout}
 
     @override(PPOConfig)
     def build_env_to_module_connector(self, env=None, spaces=None, device=None):

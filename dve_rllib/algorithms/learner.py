@@ -16,11 +16,17 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.learner.learner import ENTROPY_KEY, POLICY_LOSS_KEY, VF_LOSS_KEY
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.utils.annotations import override
+from ray.rllib.utils.minibatch_utils import MiniBatchCyclicIterator
 from ray.rllib.utils.torch_utils import explained_variance
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from dve_rllib.algorithms.dve_learner import DVELearnerMixin
-from dve_rllib.connectors import GAEWithValuePredictions, UseNormalizedRewards
+from dve_rllib.algorithms.minibatches import Ppo2MinibatchIterator
+from dve_rllib.connectors import (
+    GAEFromRolloutValues,
+    GAEWithValuePredictions,
+    UseNormalizedRewards,
+)
 from dve_rllib.ppo_losses import clipped_surrogate, normalize_advantages, value_loss
 
 
@@ -32,7 +38,9 @@ class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
     ``advantage_normalization`` ("minibatch", "batch"); with "rllib" and
     "batch" it equals RLlib's ``PPOTorchLearner`` loss exactly (tested). The
     connector pipeline keeps V_old for ppo2's value clipping
-    (:class:`GAEWithValuePredictions` in place of RLlib's GAE piece) and, with
+    (:class:`GAEFromRolloutValues`, on the env runners' values, or with
+    ``values_from_rollout=False`` :class:`GAEWithValuePredictions`, a value
+    pass, in place of RLlib's GAE piece) and, with
     ``reward_normalization``, trains on the env runners' normalised rewards
     (:class:`UseNormalizedRewards`). Adam's epsilon is ``adam_epsilon``.
 
@@ -48,12 +56,38 @@ class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
             and self.config.add_default_connectors_to_learner_pipeline
         ):
             self._learner_connector.remove("GeneralAdvantageEstimation")
+            gae = (
+                GAEFromRolloutValues if self.config.values_from_rollout else GAEWithValuePredictions
+            )
             self._learner_connector.append(
-                GAEWithValuePredictions(gamma=self.config.gamma, lambda_=self.config.lambda_)
+                gae(gamma=self.config.gamma, lambda_=self.config.lambda_)
             )
             if self.config.reward_normalization:
                 # Before PPO's AddOneTsToEpisodesAndTruncate, on the chunks as sampled.
                 self._learner_connector.prepend(UseNormalizedRewards())
+
+    @override(PPOTorchLearner)
+    def _create_iterator_if_necessary(self, *, training_data, minibatch_size=None, **kwargs):
+        """RLlib's batch preparation, then ppo2's minibatches (``minibatches.py``):
+        train_batch / minibatch_size disjoint minibatches per epoch, where RLlib's
+        cyclic iterator counts the phantom bootstrap steps and takes one more."""
+        iterator = super()._create_iterator_if_necessary(
+            training_data=training_data, minibatch_size=minibatch_size, **kwargs
+        )
+        if (
+            training_data.episodes is None  # a ready batch has no phantom steps: RLlib's way
+            or not minibatch_size
+            or not isinstance(iterator, MiniBatchCyclicIterator)
+        ):
+            return iterator
+        return Ppo2MinibatchIterator(
+            iterator._batch,
+            num_epochs=iterator._num_epochs,
+            num_minibatches=max(
+                1, round(self.config.train_batch_size_per_learner / minibatch_size)
+            ),
+            shuffle_batch_per_epoch=iterator._shuffle_batch_per_epoch,
+        )
 
     @override(TorchLearner)
     def configure_optimizers_for_module(self, module_id: ModuleID, config: Any = None) -> None:

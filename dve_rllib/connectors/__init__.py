@@ -8,9 +8,16 @@
 * :class:`GAEWithValuePredictions` (learner, in place of RLlib's
   ``GeneralAdvantageEstimation``): the same advantages and value targets, and
   the value predictions V_old kept in the batch for ppo2's value clipping.
+* :class:`GAEFromRolloutValues` (learner, DVEPPO's default): the same, on the
+  values the env runners computed while sampling (no value pass).
 """
 
-from dve_rllib.connectors.gae import GAEWithValuePredictions
+from dve_rllib.connectors.gae import GAEFromRolloutValues, GAEWithValuePredictions
 from dve_rllib.connectors.reward_normalization import NormalizeRewards, UseNormalizedRewards
 
-__all__ = ["GAEWithValuePredictions", "NormalizeRewards", "UseNormalizedRewards"]
+__all__ = [
+    "GAEFromRolloutValues",
+    "GAEWithValuePredictions",
+    "NormalizeRewards",
+    "UseNormalizedRewards",
+]

@@ -1,12 +1,30 @@
-"""GAE that keeps the value predictions: RLlib's advantages and targets, plus V_old.
+"""GAE that keeps the value predictions, and GAE on the values the rollout already computed.
 
 RLlib's ``GeneralAdvantageEstimation`` computes the value of every step of the
 batch (the rollout's weights: PPO updates the learner only after the
 connector ran), uses them for GAE and then drops them. ppo2's value clipping
-needs exactly those values as V_old, so this piece computes the same
-advantages and value targets (RLlib's own ``compute_value_targets``, the same
-standardisation and zero-padding) and also puts ``Columns.VF_PREDS`` in the
-batch, padded like the targets.
+needs exactly those values as V_old, so :class:`GAEWithValuePredictions`
+computes the same advantages and value targets (RLlib's own
+``compute_value_targets``, the same standardisation and zero-padding) and
+also puts ``Columns.VF_PREDS`` in the batch, padded like the targets.
+
+That value pass is a second forward of the CNN over every frame of the train
+batch, measured at half the cost of a learner epoch. The env runners' module
+already ran the same network on the same frames with the same weights, so
+:class:`GAEFromRolloutValues` takes V(s_t) from the episodes (the module's
+``Columns.VF_PREDS`` output, kept in ``extra_model_outputs``) and runs the
+network only on each chunk's last observation (the bootstrap value V(s_T),
+one frame per chunk) with the state after the chunk's last step. Everything
+else is RLlib's computation, so advantages and targets equal RLlib's GAE on
+the same batch to float tolerance (tested: episodes that end, truncate and
+continue across chunks, with and without the LSTM).
+
+Layout, as RLlib's pipeline leaves it here: ``AddOneTsToEpisodesAndTruncate``
+has appended a phantom step to every episode chunk (loss mask False) whose
+observation is the chunk's last one, s_T, and whose state_in is the state
+after the last real step. RLlib's value there is V(s_T): the bootstrap value
+for a truncated or continuing chunk, ignored by ``compute_value_targets`` for
+a terminated one (but, as in RLlib, part of the advantage standardisation).
 """
 
 from __future__ import annotations
@@ -14,6 +32,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import tree
 from ray.rllib.connectors.common.numpy_to_tensor import NumpyToTensor
 from ray.rllib.connectors.learner.general_advantage_estimation import (
     GeneralAdvantageEstimation,
@@ -27,6 +46,7 @@ from ray.rllib.utils.postprocessing.zero_padding import (
     split_and_zero_pad_n_episodes,
     unpad_data_if_necessary,
 )
+from ray.rllib.utils.torch_utils import convert_to_torch_tensor
 
 
 class GAEWithValuePredictions(GeneralAdvantageEstimation):
@@ -45,14 +65,13 @@ class GAEWithValuePredictions(GeneralAdvantageEstimation):
             if module_id not in batch or not isinstance(module, ValueFunctionAPI):
                 continue
             module_batch = batch[module_id]
-            values_padded = module.compute_values(module_batch)
-            device = values_padded.device
-            lens = [len(e) for e in episodes if e.module_id in (None, module_id)]
+            module_episodes = [e for e in episodes if e.module_id in (None, module_id)]
+            lens = [len(e) for e in module_episodes]
 
             def unpad(column: Any, lens: list[int] = lens) -> np.ndarray:
                 return unpad_data_if_necessary(lens, convert_to_numpy(column))
 
-            values = unpad(values_padded)
+            values, device = self.values(module, module_batch, module_episodes, unpad)
             targets = compute_value_targets(
                 values=values,
                 rewards=unpad(module_batch[Columns.REWARDS]),
@@ -93,3 +112,70 @@ class GAEWithValuePredictions(GeneralAdvantageEstimation):
         for module_id, columns in tensors.items():
             batch[module_id].update(columns)
         return batch
+
+    def values(self, module, module_batch, episodes, unpad) -> tuple[np.ndarray, Any]:
+        """V of every step of ``episodes`` (phantom steps included), flat, and the device.
+
+        Here: one value pass of the module over the batch (run in row chunks
+        by the module, see ``ActorCriticRLModule.compute_values``).
+        """
+        values_padded = module.compute_values(module_batch)
+        return unpad(values_padded), values_padded.device
+
+
+class GAEFromRolloutValues(GAEWithValuePredictions):
+    """:class:`GAEWithValuePredictions` on the env runners' V(s_t): no value pass over the batch.
+
+    Needs episodes sampled by a module whose ``forward_exploration`` returns
+    ``Columns.VF_PREDS`` (``ActorCriticRLModule`` with
+    ``model_config["values_in_rollout"]``, which DVEPPOConfig's
+    ``values_from_rollout=True`` sets). Only the bootstrap values, one per
+    episode chunk, run through the learner's module (same weights as the
+    rollout's in PPO).
+    """
+
+    @override(GAEWithValuePredictions)
+    def values(self, module, module_batch, episodes, unpad) -> tuple[np.ndarray, Any]:
+        per_episode = []
+        for episode in episodes:
+            real_steps = len(episode) - 1  # minus the phantom step
+            if Columns.VF_PREDS not in episode.extra_model_outputs:
+                raise ValueError(
+                    f"episode {episode.id_!r} has no {Columns.VF_PREDS!r} in its "
+                    "extra_model_outputs: the env runners' module did not compute the "
+                    "values; sample with model_config['values_in_rollout']=True "
+                    "(DVEPPOConfig: .training(values_from_rollout=True)) or use "
+                    "values_from_rollout=False (a value pass on the learner)"
+                )
+            rollout = episode.get_extra_model_outputs(
+                key=Columns.VF_PREDS, indices=slice(0, real_steps)
+            )
+            per_episode.append(np.asarray(rollout, dtype=np.float32).reshape(real_steps))
+        bootstrap = convert_to_numpy(self.bootstrap_values(module, episodes))
+        flat = []
+        for rollout, tail in zip(per_episode, bootstrap, strict=True):
+            flat += [rollout, tail.reshape(1)]
+        return np.concatenate(flat), next(module.parameters()).device
+
+    @staticmethod
+    def bootstrap_values(module, episodes) -> Any:
+        """V(last observation of each chunk | the state after its last real step), [num_chunks]."""
+        observations = tree.map_structure(
+            lambda *leaves: np.stack(leaves), *[e.get_observations(-1) for e in episodes]
+        )
+        device = next(module.parameters()).device
+        if module.is_stateful():
+            # The phantom step duplicates the last real step's STATE_OUT.
+            states = tree.map_structure(
+                lambda *leaves: np.stack(leaves),
+                *[e.get_extra_model_outputs(key=Columns.STATE_OUT, indices=-1) for e in episodes],
+            )
+            batch = {
+                Columns.OBS: tree.map_structure(lambda x: x[:, None], observations),
+                Columns.STATE_IN: states,
+                Columns.SEQ_LENS: np.ones(len(episodes), dtype=np.int32),
+            }
+            values = module.compute_values(convert_to_torch_tensor(batch, device=device))
+            return values[:, 0]
+        batch = {Columns.OBS: observations}
+        return module.compute_values(convert_to_torch_tensor(batch, device=device))

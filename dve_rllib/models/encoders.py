@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-COMPUTE_DTYPES = ("float32", "bfloat16")
+from dve_rllib.models.precision import COMPUTE_DTYPES, autocast_dtype
 
 
 class _ResidualBlock(nn.Module):
@@ -49,9 +49,9 @@ class ImpalaCNN(nn.Module):
     Input: frames [N, H, W, C], uint8 in [0, 255] or float already in [0, 1]
     (uint8 is scaled here so that env runners and learners can ship the
     4x smaller uint8 frames). Output: [N, out_dim] float32 after a ReLU.
-    ``compute_dtype="bfloat16"`` runs the CNN under bfloat16 autocast (an
-    opt-in speed/precision trade; use it only where the hardware has native
-    bfloat16, else it is slower).
+    ``compute_dtype="bfloat16"`` runs the CNN under bfloat16 autocast,
+    ``"auto"`` does so only where the hardware has native bfloat16
+    (:mod:`dve_rllib.models.precision`; elsewhere bfloat16 is slower).
     """
 
     def __init__(
@@ -59,7 +59,7 @@ class ImpalaCNN(nn.Module):
         obs_shape: Sequence[int],
         channels: Sequence[int] = (16, 32, 32),
         out_dim: int = 256,
-        compute_dtype: str = "float32",
+        compute_dtype: str = "auto",
     ):
         super().__init__()
         if compute_dtype not in COMPUTE_DTYPES:
@@ -83,9 +83,9 @@ class ImpalaCNN(nn.Module):
         else:
             x = frames.to(torch.float32)
         x = x.permute(0, 3, 1, 2)  # NHWC -> NCHW (a channels-last view, which oneDNN likes)
-        if self.compute_dtype == "bfloat16":
+        if autocast_dtype(self.compute_dtype, x.device.type) is not None:
             # Mixed precision: weights stay float32, the convolutions run in
-            # bfloat16 (2.5x faster fwd+bwd on a CPU with AVX512-BF16), the
+            # bfloat16 (2.4x faster fwd+bwd on a CPU with AVX512-BF16), the
             # features return as float32 to the LSTM and the heads.
             with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
                 x = self.stacks(x)
@@ -128,7 +128,7 @@ class _FrameFeatureMap(nn.Module):
         frame_shape: Sequence[int],
         channels: Sequence[int],
         grid: tuple[int, int],
-        compute_dtype: str = "float32",
+        compute_dtype: str = "auto",
     ):
         super().__init__()
         if compute_dtype not in COMPUTE_DTYPES:
@@ -160,7 +160,7 @@ class _FrameFeatureMap(nn.Module):
         else:
             x = frames.to(torch.float32)
         x = x.permute(0, 3, 1, 2)
-        if self.compute_dtype == "bfloat16":
+        if autocast_dtype(self.compute_dtype, x.device.type) is not None:
             with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
                 x = torch.relu(self.stacks(x))
             x = x.float()
@@ -210,7 +210,7 @@ class NavigationEncoder(nn.Module):
         action_embed_dim: int = 10,
         dropout: float = 0.25,
         frame_channels: Sequence[int] = (16, 32, 32),
-        frame_compute_dtype: str = "float32",
+        frame_compute_dtype: str = "auto",
         frame_grid: tuple[int, int] = (7, 7),
     ):
         super().__init__()

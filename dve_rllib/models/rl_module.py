@@ -12,8 +12,18 @@ model_config keys (defaults in :data:`DEFAULT_MODEL_CONFIG`, the paper's):
 - ``cnn_channels`` (16, 32, 32), ``cnn_out_dim`` 256, ``mlp_hiddens`` (64, 64).
   With the navigation encoder on frames, ``cnn_channels`` are its IMPALA
   conv sequences (``cnn_out_dim`` is unused: there is no linear layer).
-- ``cnn_compute_dtype``: ``"float32"`` (default) or ``"bfloat16"`` (autocast
-  for the CNN only; opt-in, for hardware with native bfloat16).
+- ``cnn_compute_dtype``: ``"auto"`` (default: bfloat16 autocast for the CNN
+  where the CPU or GPU has native bfloat16, float32 elsewhere; decided once
+  per process and device, logged; :mod:`dve_rllib.models.precision`),
+  ``"float32"`` or ``"bfloat16"``.
+- ``values_in_rollout`` (False): the env runners' module keeps the critic and
+  ``forward_exploration`` also returns ``Columns.VF_PREDS`` = V(s_t), so that
+  PPO's advantage connector reuses the rollout's values instead of a second
+  pass over the batch (DVEPPOConfig sets it from ``values_from_rollout``).
+- ``value_pass_chunk_frames`` (512): ``compute_values`` without embeddings
+  (a value pass over a [B, T] batch) runs over row chunks of about this many
+  frames: one forward over a whole train batch is slower than the same frames
+  in cache-sized pieces.
 - Navigation encoder (SAVN's model, :class:`~dve_rllib.models.encoders.NavigationEncoder`):
   ``nav_embed_dim`` 64 (the 1x1 convs' and the GloVe embedding's width),
   ``nav_action_embed_dim`` 10 (the previous-action-probabilities embedding),
@@ -72,14 +82,15 @@ from ray.rllib.utils.annotations import override
 from torch import nn
 
 from dve_rllib.models.columns import DVEColumns
-from dve_rllib.models.encoders import COMPUTE_DTYPES, ImpalaCNN, MLPEncoder, NavigationEncoder
+from dve_rllib.models.encoders import ImpalaCNN, MLPEncoder, NavigationEncoder
+from dve_rllib.models.precision import COMPUTE_DTYPES
 from dve_rllib.models.value_heads import DVEValueHead
 
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "encoder": "auto",
     "cnn_channels": (16, 32, 32),
     "cnn_out_dim": 256,
-    "cnn_compute_dtype": "float32",
+    "cnn_compute_dtype": "auto",
     "mlp_hiddens": (64, 64),
     "use_lstm": True,
     "lstm_cell_size": 256,
@@ -90,6 +101,8 @@ DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "nav_embed_dim": 64,
     "nav_action_embed_dim": 10,
     "nav_dropout": 0.25,
+    "values_in_rollout": False,
+    "value_pass_chunk_frames": 512,
 }
 
 #: The keys of NavigationEnv's observation that ``encoder="auto"`` looks for.
@@ -119,7 +132,17 @@ def resolve_model_config(model_config: dict[str, Any] | None) -> dict[str, Any]:
         raise ValueError(
             f"model_config['num_value_heads'] (N_b) = {cfg['num_value_heads']}; must be >= 1"
         )
-    for key in ("lstm_cell_size", "max_seq_len", "cnn_out_dim", "nav_embed_dim"):
+    if not isinstance(cfg["values_in_rollout"], bool):
+        raise ValueError(
+            f"model_config['values_in_rollout'] = {cfg['values_in_rollout']!r}; must be true or false"
+        )
+    for key in (
+        "lstm_cell_size",
+        "max_seq_len",
+        "cnn_out_dim",
+        "nav_embed_dim",
+        "value_pass_chunk_frames",
+    ):
         if int(cfg[key]) < 1:
             raise ValueError(f"model_config[{key!r}] = {cfg[key]}; must be >= 1")
     if int(cfg["nav_action_embed_dim"]) < 1:
@@ -166,8 +189,11 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         self._pi = nn.Linear(latent_dim, int(self.action_space.n))
 
         # Attribute name listed in get_non_inference_attributes(): env runners
-        # build this module with inference_only=True and drop the critic.
-        if not self.inference_only:
+        # build this module with inference_only=True and drop the critic,
+        # unless they compute the values for the advantage connector.
+        self._values_in_rollout = bool(cfg["values_in_rollout"])
+        self._value_pass_chunk_frames = int(cfg["value_pass_chunk_frames"])
+        if not self.inference_only or self._values_in_rollout:
             if cfg["value_head"] == "scalar":
                 num_heads, self._mu_input = 1, "lstm"
             else:
@@ -224,7 +250,8 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     @override(InferenceOnlyAPI)
     def get_non_inference_attributes(self) -> list[str]:
-        return ["_value_head"]
+        # With values_in_rollout the env runners need the critic's weights too.
+        return [] if self._values_in_rollout else ["_value_head"]
 
     @override(TorchRLModule)
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
@@ -233,6 +260,25 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         if state_out is not None:
             out[Columns.STATE_OUT] = state_out
         return out
+
+    @override(TorchRLModule)
+    def _forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        """``_forward`` (no_grad), plus V(s_t) as ``Columns.VF_PREDS`` with values_in_rollout.
+
+        The env runner stores every output column in the episode's
+        ``extra_model_outputs``; :class:`~dve_rllib.connectors.GAEFromRolloutValues`
+        reads them back. The head costs a few hundred multiply-adds per frame
+        next to the CNN's millions.
+        """
+        with torch.no_grad():
+            if not self._values_in_rollout:
+                return self._forward(batch, **kwargs)
+            features, latent, state_out = self._encode(batch)
+            values, _, _ = self._head({"features": features, "latent": latent})
+            out = {Columns.ACTION_DIST_INPUTS: self._pi(latent), Columns.VF_PREDS: values}
+            if state_out is not None:
+                out[Columns.STATE_OUT] = state_out
+            return out
 
     @override(TorchRLModule)
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
@@ -257,22 +303,45 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
         With ``embeddings`` (from ``_forward_train``) only the head runs, with
         gradients. Without them the whole network runs under ``no_grad``: the
-        only such caller is RLlib's advantage connector, which needs numbers,
-        not a graph (measured: a graph here doubled learner time, +2 GB).
+        callers are the advantage connectors (a value pass over the batch, or
+        the bootstrap values of the chunks' last observations), which need
+        numbers, not a graph (measured: a graph here doubled learner time,
+        +2 GB). A recurrent [B, T] batch runs in row chunks of about
+        ``value_pass_chunk_frames`` frames (each row is an independent
+        sequence with its own state_in, so chunks give the same values).
         """
-        if embeddings is None:
-            # Eval mode: no dropout noise in the value targets (a no-op for
-            # modules without dropout, i.e. all but the navigation encoder's).
-            was_training = self.training
-            self.eval()
-            try:
-                with torch.no_grad():
-                    features, latent, _ = self._encode(batch)
-                    return self._head({"features": features, "latent": latent})[0]
-            finally:
-                if was_training:
-                    self.train()
-        return self._head(embeddings)[0]
+        if embeddings is not None:
+            return self._head(embeddings)[0]
+        # Eval mode: no dropout noise in the value targets (a no-op for
+        # modules without dropout, i.e. all but the navigation encoder's).
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                return torch.cat([self._values_of(chunk) for chunk in self._row_chunks(batch)])
+        finally:
+            if was_training:
+                self.train()
+
+    def _values_of(self, batch: dict[str, Any]) -> torch.Tensor:
+        features, latent, _ = self._encode(batch)
+        return self._head({"features": features, "latent": latent})[0]
+
+    def _row_chunks(self, batch: dict[str, Any]):
+        """The batch split along its rows (sequences) into pieces of ~value_pass_chunk_frames."""
+        if not self._use_lstm:
+            yield batch
+            return
+        leaves = list(_tensor_leaves(batch[Columns.OBS]))
+        num_rows, seq_len = leaves[0].shape[:2]
+        rows = max(1, self._value_pass_chunk_frames // max(1, seq_len))
+        if rows >= num_rows:
+            yield batch
+            return
+        keys = [k for k in (Columns.OBS, Columns.STATE_IN, Columns.SEQ_LENS) if k in batch]
+        for start in range(0, num_rows, rows):
+            piece = slice(start, start + rows)
+            yield {key: _slice_rows(batch[key], piece) for key in keys}
 
     # --- internals ---------------------------------------------------------------
 
@@ -355,3 +424,17 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         if seq_lens.shape != (batch_size,) or bool((seq_lens >= seq_len).all()):
             return None
         return torch.arange(seq_len, device=device).unsqueeze(0) < seq_lens.unsqueeze(1)
+
+
+def _tensor_leaves(tree):
+    if isinstance(tree, dict):
+        for value in tree.values():
+            yield from _tensor_leaves(value)
+    else:
+        yield tree
+
+
+def _slice_rows(tree, rows: slice):
+    if isinstance(tree, dict):
+        return {key: _slice_rows(value, rows) for key, value in tree.items()}
+    return tree[rows]

@@ -74,7 +74,11 @@ def test_adam_uses_the_configured_epsilon(learner_and_batch):
 def test_the_pipeline_keeps_v_old_and_uses_normalised_rewards_only_when_asked():
     names = lambda learner: [type(c).__name__ for c in learner._learner_connector.connectors]  # noqa: E731
     plain, _ = _batches(_config(use_lstm=False, value_head="scalar"))
-    assert "GAEWithValuePredictions" in names(plain)
+    assert "GAEFromRolloutValues" in names(plain)  # the default: values from the rollout
+    recompute = copy.deepcopy(_config(use_lstm=False, value_head="scalar")).training(
+        values_from_rollout=False
+    )
+    assert "GAEWithValuePredictions" in names(_batches(recompute)[0])
     assert "GeneralAdvantageEstimation" not in names(plain)
     assert "UseNormalizedRewards" not in names(plain)
     config = copy.deepcopy(_config(use_lstm=False, value_head="scalar")).training(

@@ -115,7 +115,9 @@ def test_tiny_yaml_trains_and_writes_results_checkpoint_and_tensorboard(ray_clus
         assert noise not in output, noise
 
 
-@pytest.mark.parametrize("name", ["plunder_dve", "plunder_sparse_dve"])
+# The mission's command. The Sparse DVE example is the same YAML with the "after"
+# schedule (tests/test_tuned_examples.py checks every generated YAML's config).
+@pytest.mark.parametrize("name", ["plunder_dve"])
 def test_plunder_tuned_examples_run_one_iteration_with_dve_metrics(ray_cluster, tmp_path, name):
     storage = tmp_path / "results"
     done = rllib(

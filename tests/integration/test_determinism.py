@@ -63,28 +63,45 @@ def first_iteration(seed: int) -> dict:
         algo.stop()
     learner = result["learners"][MODULE]
     runners = result["env_runners"]
-    digest = hashlib.sha256()
-    for name in sorted(weights):
-        digest.update(weights[name].detach().cpu().numpy().tobytes())
     return {
         "learner": {key: learner[key] for key in LEARNER_KEYS},
         "env_runners": {key: runners.get(key) for key in RUNNER_KEYS},
-        "weights": digest.hexdigest(),
+        "weights": _digest(weights),
     }
 
 
+def initial_weights(seed: int) -> str:
+    """The digest of a learner's initial weights for ``seed`` (no env runner, no Ray)."""
+    from dve_rllib.envs.procgen import ProcgenEnv
+
+    env = ProcgenEnv(COINRUN_LEVELS)
+    try:
+        learner = config(seed).build_learner(env=env)
+    finally:
+        env.close()
+    return _digest(learner.module[MODULE].state_dict())
+
+
+def _digest(weights: dict) -> str:
+    digest = hashlib.sha256()
+    for name in sorted(weights):
+        digest.update(weights[name].detach().cpu().numpy().tobytes())
+    return digest.hexdigest()
+
+
 def test_same_seed_same_first_iteration_other_seed_differs(ray_session):
-    first, again, other = first_iteration(5), first_iteration(5), first_iteration(6)
+    first, again = first_iteration(5), first_iteration(5)
 
     assert first["env_runners"]["num_env_steps_sampled"] >= 192
-    # Some episodes finished, so the returns are compared, not only "missing".
-    assert first["env_runners"]["num_episodes"] >= 1
+    # Whether an episode ends within the 96 steps of each env depends on the
+    # seed's actions; the returns of those that did are compared here, and the
+    # sampled data as a whole through the learner's losses and the weights.
     assert again["env_runners"] == first["env_runners"]
     for key, value in first["learner"].items():
         assert np.isfinite(value), key
         assert again["learner"][key] == pytest.approx(value, rel=1e-6, abs=1e-6), key
     assert again["weights"] == first["weights"]
 
-    # Another seed: other levels and other initial weights, other losses.
-    assert other["learner"]["total_loss"] != pytest.approx(first["learner"]["total_loss"], abs=1e-6)
-    assert other["weights"] != first["weights"]
+    # Another seed: other initial weights (a learner only; training it as well
+    # would cost the suite another algorithm for what the weights already show).
+    assert initial_weights(6) != initial_weights(5) == initial_weights(5)

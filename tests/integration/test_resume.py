@@ -62,9 +62,11 @@ SPEC = {
 }
 
 # Tune saves its experiment state (which checkpoint each trial resumes from)
-# at most every 10 s by default; at every step here, so that the kill lands
-# right after the second checkpoint is recorded, not at a random older one.
-ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "0"}
+# at most every 10 s by default; every 2 s here, so that the kill lands soon
+# after the second checkpoint is recorded, not at a random older one. Not at
+# every step ("0"): Tune rewrites the file in place, and a kill in the middle
+# of a rewrite (likely when it rewrites all the time) leaves it empty.
+ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "2"}
 
 
 def command(*args: str, cluster) -> list[str]:

@@ -154,6 +154,8 @@ def test_model_config_defaults_are_exposed_for_rllib_connectors():
         ({"mu_input": "state"}, "mu_input"),
         ({"encoder": "resnet"}, "encoder"),
         ({"cnn_compute_dtype": "float16"}, "cnn_compute_dtype"),
+        ({"values_in_rollout": "yes"}, "values_in_rollout"),
+        ({"value_pass_chunk_frames": 0}, "value_pass_chunk_frames"),
     ],
 )
 def test_bad_model_config_is_refused(model_config, message):
@@ -161,8 +163,8 @@ def test_bad_model_config_is_refused(model_config, message):
         make_module(**model_config)
 
 
-def test_bfloat16_cnn_is_opt_in_and_close_to_float32():
-    reference = make_module(value_head="dve")
+def test_bfloat16_cnn_is_close_to_float32():
+    reference = make_module(value_head="dve", cnn_compute_dtype="float32")
     mixed = make_module(value_head="dve", cnn_compute_dtype="bfloat16")
     mixed.load_state_dict(reference.state_dict())
     batch = frames_batch(reference, 2, 3)
@@ -176,3 +178,32 @@ def test_bfloat16_cnn_is_opt_in_and_close_to_float32():
         rtol=0.05,
     )
     assert reference.model_config["cnn_compute_dtype"] == "float32"
+    assert make_module().model_config["cnn_compute_dtype"] == "auto"
+
+
+def test_a_chunked_value_pass_gives_the_values_of_one_pass():
+    # float32: bfloat16 kernels may round differently for other batch sizes.
+    whole = make_module(
+        value_head="dve", value_pass_chunk_frames=10_000, cnn_compute_dtype="float32"
+    )
+    chunked = make_module(value_head="dve", value_pass_chunk_frames=6, cnn_compute_dtype="float32")
+    chunked.load_state_dict(whole.state_dict())
+    batch = frames_batch(whole, 5, 3)
+    batch[Columns.SEQ_LENS] = torch.tensor([3, 1, 2, 3, 3])
+    chunks = list(chunked._row_chunks(batch))
+    assert [c[Columns.OBS].shape[0] for c in chunks] == [2, 2, 1]
+    torch.testing.assert_close(chunked.compute_values(batch), whole.compute_values(batch))
+
+
+def test_values_in_rollout_keeps_the_critic_on_env_runners_and_returns_v():
+    learner_module = make_module(value_head="dve", values_in_rollout=True)
+    runner_module = make_module(value_head="dve", values_in_rollout=True, inference_only=True)
+    runner_module.set_state(learner_module.get_state(inference_only=True))
+    batch = frames_batch(runner_module, 3, 1)
+    out = runner_module.forward_exploration(batch)
+    torch.testing.assert_close(out[Columns.VF_PREDS], learner_module.compute_values(batch))
+    assert Columns.STATE_OUT in out and not out[Columns.VF_PREDS].requires_grad
+    # Without the option the env runners drop the critic and return no values.
+    plain = make_module(value_head="dve", inference_only=True)
+    assert not hasattr(plain, "_value_head")
+    assert Columns.VF_PREDS not in plain.forward_exploration(batch)

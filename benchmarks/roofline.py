@@ -1,0 +1,810 @@
+"""Plain-torch upper bound on PPO training throughput for this project's RLModule.
+
+No Ray, no RLlib training stack: :class:`dve_rllib.models.rl_module.ActorCriticRLModule`
+is built directly on ProcGen's spaces (64x64x3 uint8 frames, 15 actions) and
+one PPO iteration of E envs x T steps (F = E * T frames) is timed phase by
+phase, in one process and one thread pool:
+
+1. rollout inference: T sequential steps of ``module.forward_exploration`` (the
+   env runners' call: eval mode, no_grad) on E single frames, [E, 1, 64, 64, 3],
+   the LSTM state carried, plus a categorical action sample per step
+   (``rollout_inference_s``); and the same with V(s_t) computed at every step
+   (``_forward_train`` under no_grad + ``compute_values(batch, embeddings=...)``,
+   ``rollout_inference_with_values_s``);
+2. one value pass: ``compute_values(batch)`` (no embeddings: the whole network,
+   no_grad inside) over [F / seq_len, seq_len] sequences (``value_pass_s``), and
+   the same frames in row chunks of c frames (c // seq_len sequences each) for
+   each chunk size (``value_pass_chunked_s``);
+3. learner: ``epochs`` x ``minibatches`` steps on [F / minibatches / seq_len, seq_len]
+   sequences (a random permutation of the rows each epoch): ``_forward_train``,
+   a PPO loss (clipped surrogate with minibatch-normalised advantages, value
+   MSE clipped at 10 from ``compute_values(batch, embeddings=...)``, entropy;
+   coefficients 0.5 and 0.01), backward, Adam (lr 5e-4, eps 1e-5), zero_grad
+   (``learner_s``). No L_CC term, no gradient clipping.
+
+Bounds, env steps/s: ``bound_with_rollout_values`` = F / (rollout_inference_with_values_s
++ learner_s) and ``bound_with_value_pass`` = F / (rollout_inference_s + value_pass_s
++ learner_s). Env stepping, connectors, GAE arithmetic and inter-process
+transfer are not counted: these are upper bounds for the model's compute.
+
+Data: random uint8 frames, random actions, advantages and targets (the cost
+is data-independent); no ProcGen env is stepped. Each phase's time is the
+median over ``--repeats`` after one warm-up call per distinct tensor shape.
+
+Trials (each a separate variant, flag on = that run measures it):
+
+- ``--channels-last``: the CNN's conv weights converted to torch.channels_last
+  and its conv input made channels_last-contiguous (a forward pre-hook on the
+  encoder's conv stacks, this process only; encoders.py is untouched). The JSON
+  records the memory formats seen at the conv stacks' input and output, with
+  and without the flag (``cnn_memory_format``).
+- ``--compile``: torch.compile of the learner's forward + loss function; the
+  first compiled minibatch step (compilation included) is ``compile.compile_s``,
+  the steady state ``compile.learner_s``, next to the eager ``learner_s`` of the
+  same run; a failure is recorded as ``compile.error``, not raised.
+
+    python benchmarks/roofline.py                              # scalar critic, float32
+    python benchmarks/roofline.py --dtype bfloat16 --out benchmarks/out/roofline_bf16.json
+    python benchmarks/roofline.py --model-config '{"value_head": "dve", "num_value_heads": 3}'
+
+From another script in the same process (``benchmarks/`` is not a package:
+with the repository root on ``sys.path`` it imports as a namespace package,
+``from benchmarks.roofline import measure_bound``; or load this file by path
+with importlib)::
+
+    report = measure_bound({"value_head": "dve"}, dtype="float32", threads=2)
+
+``measure_bound`` restores torch's intra-op thread count and the global RNG
+state when it returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+OBS_SHAPE = (64, 64, 3)
+NUM_ACTIONS = 15
+DEFAULT_VALUE_CHUNK_FRAMES = (64, 128, 256, 512, 1024)
+DEFAULT_OUT = REPO / "benchmarks" / "out" / "roofline.json"
+CPU_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16", "amx_int8")
+
+# PPO loss constants (RLlib's PPO defaults; lr and eps as the project's PPO2 setting).
+CLIP_PARAM = 0.2
+VF_CLIP_PARAM = 10.0
+VF_LOSS_COEFF = 0.5
+ENTROPY_COEFF = 0.01
+LR = 5e-4
+ADAM_EPS = 1e-5
+
+
+class SettingError(ValueError):
+    """A bad setting; ``flag`` names the command-line flag it comes from."""
+
+    def __init__(self, flag: str, message: str):
+        super().__init__(f"{flag}: {message}")
+        self.flag = flag
+        self.message = message
+
+
+def _compute_dtypes() -> tuple[str, ...]:
+    from dve_rllib.models.encoders import COMPUTE_DTYPES
+
+    return tuple(COMPUTE_DTYPES)
+
+
+def check_setting(
+    model_config: dict[str, Any] | None,
+    *,
+    dtype: str,
+    threads: int,
+    envs: int,
+    steps: int,
+    epochs: int,
+    minibatches: int,
+    seq_len: int,
+    repeats: int,
+    value_chunk_frames: Sequence[int],
+) -> dict[str, Any]:
+    """Raises SettingError on a bad setting; returns the resolved model_config."""
+    for flag, value in (
+        ("--threads", threads),
+        ("--envs", envs),
+        ("--steps", steps),
+        ("--epochs", epochs),
+        ("--minibatches", minibatches),
+        ("--seq-len", seq_len),
+        ("--repeats", repeats),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SettingError(flag, f"{value!r} is not a positive integer")
+    for value in value_chunk_frames:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SettingError("--value-chunks", f"{value!r} is not a positive integer")
+    allowed = _compute_dtypes()
+    if dtype not in allowed:
+        raise SettingError("--dtype", f"{dtype!r}; allowed: {list(allowed)}")
+    frames = envs * steps
+    if frames % (minibatches * seq_len):
+        raise SettingError(
+            "--minibatches",
+            f"F = envs x steps = {envs} x {steps} = {frames} frames is not divisible by "
+            f"minibatches x seq_len = {minibatches} x {seq_len} = {minibatches * seq_len}",
+        )
+    if model_config is not None and not isinstance(model_config, dict):
+        raise SettingError("--model-config", f"{model_config!r} is not a JSON object")
+    try:
+        module = _build_module(model_config, dtype, seq_len)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise SettingError("--model-config", f"{json.dumps(model_config)}: {exc}") from exc
+    return dict(module.model_config)
+
+
+def _build_module(model_config: dict[str, Any] | None, dtype: str, seq_len: int):
+    import gymnasium as gym
+    import numpy as np
+
+    from dve_rllib.models.rl_module import ActorCriticRLModule
+
+    cfg = {**(model_config or {}), "cnn_compute_dtype": dtype, "max_seq_len": seq_len}
+    return ActorCriticRLModule(
+        observation_space=gym.spaces.Box(0, 255, OBS_SHAPE, np.uint8),
+        action_space=gym.spaces.Discrete(NUM_ACTIONS),
+        model_config=cfg,
+        inference_only=False,
+    )
+
+
+def measure_bound(
+    model_config: dict[str, Any] | None = None,
+    *,
+    dtype: str = "float32",
+    threads: int = 2,
+    envs: int = 32,
+    steps: int = 64,
+    epochs: int = 1,
+    minibatches: int = 4,
+    seq_len: int = 32,
+    repeats: int = 3,
+    value_chunk_frames: Sequence[int] = DEFAULT_VALUE_CHUNK_FRAMES,
+    channels_last: bool = False,
+    compile_learner: bool = False,
+    seed: int = 0,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Times one PPO iteration's phases in plain torch; returns the report dict.
+
+    ``model_config`` is merged into the module's defaults; ``dtype`` sets its
+    ``cnn_compute_dtype`` (overriding any in ``model_config``) and ``seq_len``
+    its ``max_seq_len``. The whole batch F = ``envs * steps`` is always among
+    the value-pass chunk sizes; sizes below ``seq_len`` or above F are skipped.
+    Raises :class:`SettingError` (a ValueError) on a bad setting. Torch's
+    thread count and global RNG state are restored on return.
+    """
+    import torch
+
+    value_chunk_frames = tuple(value_chunk_frames)
+    log = log or (lambda message: None)
+    previous_threads = torch.get_num_threads()
+    # fork_rng: module initialisation and the random data leave the caller's RNG alone.
+    with torch.random.fork_rng(devices=[]):
+        setting = {
+            "dtype": dtype,
+            "threads": threads,
+            "envs": envs,
+            "steps": steps,
+            "epochs": epochs,
+            "minibatches": minibatches,
+            "seq_len": seq_len,
+            "repeats": repeats,
+            "value_chunk_frames": value_chunk_frames,
+        }
+        resolved = check_setting(model_config, **setting)
+        torch.manual_seed(seed)
+        torch.set_num_threads(threads)
+        try:
+            return _measure(
+                model_config,
+                resolved,
+                **setting,
+                channels_last=channels_last,
+                compile_learner=compile_learner,
+                log=log,
+            )
+        finally:
+            torch.set_num_threads(previous_threads)
+
+
+# --- the phases ---------------------------------------------------------------------
+
+
+def _measure(
+    model_config,
+    resolved,
+    *,
+    dtype,
+    threads,
+    envs,
+    steps,
+    epochs,
+    minibatches,
+    seq_len,
+    repeats,
+    value_chunk_frames,
+    channels_last,
+    compile_learner,
+    log,
+) -> dict[str, Any]:
+    import torch
+    from ray.rllib.core.columns import Columns
+
+    module = _build_module(model_config, dtype, seq_len)
+    memory_format = {"default": _probe_memory_format(module)}
+    if channels_last:
+        _make_channels_last(module)
+        memory_format["channels_last_trial"] = _probe_memory_format(module)
+
+    frames = envs * steps
+    rows = frames // seq_len
+    mb_rows = rows // minibatches
+    initial = {k: torch.as_tensor(v) for k, v in module.get_initial_state().items()}
+
+    def state_for(batch_rows: int) -> dict[str, torch.Tensor]:
+        return {k: v.expand(batch_rows, *v.shape).contiguous() for k, v in initial.items()}
+
+    def make_batch(obs, state, time_steps) -> dict[str, Any]:
+        """Obs [B, T, ...]: the module's layout (no time axis without an LSTM)."""
+        if not state:
+            return {Columns.OBS: obs.reshape(-1, *obs.shape[2:])}
+        return {
+            Columns.OBS: obs,
+            Columns.STATE_IN: state,
+            Columns.SEQ_LENS: torch.full((obs.shape[0],), time_steps, dtype=torch.int32),
+        }
+
+    # Rollout frames as env runners produce them: a fresh contiguous [E, 1, ...] per step.
+    step_obs = [
+        torch.randint(0, 256, (envs, 1, *OBS_SHAPE), dtype=torch.uint8) for _ in range(steps)
+    ]
+    train_obs = torch.randint(0, 256, (rows, seq_len, *OBS_SHAPE), dtype=torch.uint8)
+    train_data = {
+        Columns.ACTIONS: torch.randint(0, NUM_ACTIONS, (rows, seq_len)),
+        Columns.ACTION_LOGP: math.log(1 / NUM_ACTIONS) + 0.1 * torch.randn(rows, seq_len),
+        Columns.ADVANTAGES: torch.randn(rows, seq_len),
+        Columns.VALUE_TARGETS: torch.randn(rows, seq_len),
+    }
+    train_state = state_for(rows)
+
+    # --- 1. rollout inference
+    def rollout(with_values: bool, num_steps: int = steps) -> None:
+        module.eval()
+        state = state_for(envs)
+        with torch.no_grad():
+            for obs in step_obs[:num_steps]:
+                batch = make_batch(obs, state, 1)
+                if with_values:
+                    out = module._forward_train(batch)
+                    module.compute_values(batch, embeddings=out[Columns.EMBEDDINGS])
+                else:
+                    out = module.forward_exploration(batch)
+                logits = out[Columns.ACTION_DIST_INPUTS].reshape(envs, -1)
+                torch.multinomial(torch.softmax(logits, dim=-1), 1)
+                state = out.get(Columns.STATE_OUT, state)
+
+    # --- 2. value pass
+    chunk_sizes, skipped_chunks = [], []
+    for c in (*value_chunk_frames, frames):
+        effective = (c // seq_len) * seq_len
+        if c < seq_len or c > frames:
+            skipped_chunks.append(c)
+        elif effective not in chunk_sizes:
+            chunk_sizes.append(effective)
+    chunk_sizes.sort()
+
+    def value_pass(chunk_frames: int, max_chunks: int | None = None) -> None:
+        module.train()  # compute_values switches to eval itself, as under RLlib's learner
+        chunk_rows = chunk_frames // seq_len
+        starts = list(range(0, rows, chunk_rows))[:max_chunks]
+        for start in starts:
+            stop = start + chunk_rows
+            state = {k: v[start:stop] for k, v in train_state.items()}
+            module.compute_values(make_batch(train_obs[start:stop], state, seq_len))
+
+    # --- 3. learner
+    optimizer = torch.optim.Adam(module.parameters(), lr=LR, eps=ADAM_EPS)
+
+    def loss_fn(batch: dict[str, Any]) -> torch.Tensor:
+        fwd = module._forward_train(batch)
+        logits = fwd[Columns.ACTION_DIST_INPUTS]
+        logp_all = torch.log_softmax(logits, dim=-1)
+        actions = batch[Columns.ACTIONS].reshape(logits.shape[:-1])
+        logp = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        ratio = torch.exp(logp - batch[Columns.ACTION_LOGP].reshape(logp.shape))
+        adv = batch[Columns.ADVANTAGES].reshape(logp.shape)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        surrogate = torch.min(ratio * adv, ratio.clamp(1 - CLIP_PARAM, 1 + CLIP_PARAM) * adv)
+        values = module.compute_values(batch, embeddings=fwd[Columns.EMBEDDINGS])
+        targets = batch[Columns.VALUE_TARGETS].reshape(values.shape)
+        vf_loss = (values - targets).square().clamp(max=VF_CLIP_PARAM)
+        entropy = -(logp_all.exp() * logp_all).sum(-1)
+        return (-surrogate + VF_LOSS_COEFF * vf_loss - ENTROPY_COEFF * entropy).mean()
+
+    def minibatch(idx: torch.Tensor) -> dict[str, Any]:
+        batch = make_batch(train_obs[idx], {k: v[idx] for k, v in train_state.items()}, seq_len)
+        batch.update({k: v[idx] for k, v in train_data.items()})
+        return batch
+
+    def learner(fn, max_steps: int | None = None) -> None:
+        module.train()
+        done = 0
+        for _ in range(epochs):
+            perm = torch.randperm(rows)
+            for k in range(minibatches):
+                if max_steps is not None and done >= max_steps:
+                    return
+                loss = fn(minibatch(perm[k * mb_rows : (k + 1) * mb_rows]))
+                loss.backward()
+                optimizer.step()
+                optimizer.zero_grad(set_to_none=True)
+                done += 1
+
+    # --- warm-up: one call per distinct shape
+    log("warm-up ...")
+    rollout(False, num_steps=2)
+    rollout(True, num_steps=2)
+    for c in chunk_sizes:
+        value_pass(c, max_chunks=1)
+    learner(loss_fn, max_steps=1)
+
+    compiled_fn, compile_info = None, None
+    if compile_learner:
+        compile_info = {"ok": False, "error": None, "compile_s": None, "learner_s": None}
+        try:
+            compiled_fn = torch.compile(loss_fn)
+            start = time.perf_counter()
+            learner(compiled_fn, max_steps=1)
+            compile_info["compile_s"] = time.perf_counter() - start
+        except Exception as exc:  # noqa: BLE001 - recorded, the eager numbers stand
+            compiled_fn = None
+            compile_info["error"] = _error_text(exc)
+            log(f"torch.compile failed: {compile_info['error'][:200]}")
+        else:
+            log(f"compiled the learner step in {compile_info['compile_s']:.1f} s")
+
+    samples: dict[str, list[float]] = {
+        "rollout_inference_s": [],
+        "rollout_inference_with_values_s": [],
+        "learner_s": [],
+    }
+    chunk_samples: dict[int, list[float]] = {c: [] for c in chunk_sizes}
+    compiled_samples: list[float] = []
+    load_before = _loadavg()
+    _CPU_SAMPLES.clear()
+    for r in range(repeats):
+        samples["rollout_inference_s"].append(_timed(rollout, False))
+        samples["rollout_inference_with_values_s"].append(_timed(rollout, True))
+        for c in chunk_sizes:
+            chunk_samples[c].append(_timed(value_pass, c))
+        samples["learner_s"].append(_timed(learner, loss_fn))
+        if compiled_fn is not None:
+            try:
+                compiled_samples.append(_timed(learner, compiled_fn))
+            except Exception as exc:  # noqa: BLE001
+                compile_info["error"] = _error_text(exc)
+                compiled_fn = None
+        log(
+            f"repeat {r + 1}/{repeats}: "
+            + ", ".join(f"{k} {v[-1]:.3f}" for k, v in samples.items())
+            + f", value_pass_s {chunk_samples[frames][-1]:.3f}"
+        )
+
+    wall_total = sum(w for w, _ in _CPU_SAMPLES)
+    cpu_total = sum(c for _, c in _CPU_SAMPLES)
+    contention = {
+        # Process CPU time / wall time over the timed phases: near `threads` on an
+        # idle machine, lower when other processes took the cores.
+        "cpu_per_wall": cpu_total / wall_total if wall_total > 0 else None,
+        "loadavg_1min_before": load_before,
+        "loadavg_1min_after": _loadavg(),
+    }
+    phases = {k: statistics.median(v) for k, v in samples.items()}
+    chunked = {str(c): statistics.median(v) for c, v in chunk_samples.items()}
+    phases["value_pass_s"] = chunked[str(frames)]
+    best_chunk = min(chunk_sizes, key=lambda c: chunked[str(c)])
+
+    def bound(*parts: float) -> float:
+        return frames / sum(parts)
+
+    bounds = {
+        "bound_with_rollout_values": bound(
+            phases["rollout_inference_with_values_s"], phases["learner_s"]
+        ),
+        "bound_with_value_pass": bound(
+            phases["rollout_inference_s"], phases["value_pass_s"], phases["learner_s"]
+        ),
+        "bound_with_best_chunked_value_pass": bound(
+            phases["rollout_inference_s"], chunked[str(best_chunk)], phases["learner_s"]
+        ),
+    }
+    if compile_info is not None and compiled_samples and compile_info["error"] is None:
+        compile_info["ok"] = True
+        compile_info["learner_s"] = statistics.median(compiled_samples)
+        compile_info["learner_samples_s"] = compiled_samples
+        compile_info["speedup_vs_eager"] = phases["learner_s"] / compile_info["learner_s"]
+        compile_info["bound_with_rollout_values"] = bound(
+            phases["rollout_inference_with_values_s"], compile_info["learner_s"]
+        )
+        compile_info["bound_with_value_pass"] = bound(
+            phases["rollout_inference_s"], phases["value_pass_s"], compile_info["learner_s"]
+        )
+
+    encoder = getattr(module, "_encoder", None)
+    return {
+        "setting": {
+            "envs": envs,
+            "steps": steps,
+            "frames": frames,
+            "epochs": epochs,
+            "minibatches": minibatches,
+            "minibatch_frames": frames // minibatches,
+            "seq_len": seq_len,
+            "repeats": repeats,
+            "warmup": "one call per distinct shape",
+            "threads": threads,
+            "dtype": dtype,
+            "cnn_compute_dtype_resolved": _resolved_dtype(getattr(encoder, "compute_dtype", None)),
+            "model_config_arg": model_config or {},
+            "model_config": _jsonable(resolved),
+            "observation": {"shape": list(OBS_SHAPE), "dtype": "uint8"},
+            "num_actions": NUM_ACTIONS,
+            "data": "random uint8 frames, random actions/advantages/targets (no env stepped)",
+            "channels_last": bool(channels_last),
+            "compile_learner": bool(compile_learner),
+            "num_parameters": sum(p.numel() for p in module.parameters()),
+        },
+        "phases_median_s": phases,
+        "phase_samples_s": {
+            **samples,
+            "value_pass_chunked_s": {str(c): v for c, v in chunk_samples.items()},
+        },
+        "value_pass_chunked_s": chunked,
+        "value_pass_best_chunk_frames": best_chunk,
+        "value_chunks_skipped": skipped_chunks,
+        **bounds,
+        "compile": compile_info,
+        "cnn_memory_format": memory_format,
+        "contention": contention,
+    }
+
+
+_CPU_SAMPLES: list[tuple[float, float]] = []  # (wall, process cpu) of the last _timed calls
+
+
+def _timed(fn, *args) -> float:
+    cpu, start = time.process_time(), time.perf_counter()
+    fn(*args)
+    wall = time.perf_counter() - start
+    _CPU_SAMPLES.append((wall, time.process_time() - cpu))
+    return wall
+
+
+def _resolved_dtype(requested: str | None) -> str | None:
+    """The CNN's effective compute dtype on CPU ("auto" resolved where the module knows how)."""
+    if requested is None:
+        return None
+    try:
+        from dve_rllib.models.precision import resolve_compute_dtype
+    except ImportError:
+        return requested
+    return resolve_compute_dtype(requested, "cpu")
+
+
+def _loadavg() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
+def _error_text(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"[:4000]
+
+
+def _make_channels_last(module) -> None:
+    import torch
+
+    stacks = getattr(getattr(module, "_encoder", None), "stacks", None)
+    if stacks is None:
+        raise SettingError("--channels-last", "needs the IMPALA CNN encoder (frames)")
+    stacks.to(memory_format=torch.channels_last)
+    stacks.register_forward_pre_hook(
+        lambda _, args: (args[0].contiguous(memory_format=torch.channels_last), *args[1:])
+    )
+
+
+def _probe_memory_format(module) -> dict[str, Any] | None:
+    """Memory formats at the CNN's conv stacks (input, output, first weight), one tiny forward."""
+    import torch
+    from ray.rllib.core.columns import Columns
+
+    stacks = getattr(getattr(module, "_encoder", None), "stacks", None)
+    if stacks is None:
+        return None
+    seen: dict[str, Any] = {}
+
+    def fmt(t: torch.Tensor) -> str:
+        if t.is_contiguous():
+            return "contiguous (NCHW)"
+        if t.is_contiguous(memory_format=torch.channels_last):
+            return "channels_last"
+        return "strided"
+
+    def hook(mod, args, output):
+        # args as forward saw them, i.e. after any forward pre-hook (the trial's).
+        seen["conv_input"] = fmt(args[0])
+        seen["conv_output"] = fmt(output)
+
+    handle = stacks.register_forward_hook(hook)
+    try:
+        obs = torch.zeros((2, 1, *OBS_SHAPE), dtype=torch.uint8)
+        state = {
+            k: torch.as_tensor(v).expand(2, *v.shape).contiguous()
+            for k, v in module.get_initial_state().items()
+        }
+        batch = (
+            {Columns.OBS: obs, Columns.STATE_IN: state}
+            if state
+            else {Columns.OBS: obs.reshape(2, *OBS_SHAPE)}
+        )
+        with torch.no_grad():
+            module.forward_exploration(batch)
+    finally:
+        handle.remove()
+    first_conv = next(m for m in stacks.modules() if isinstance(m, torch.nn.Conv2d))
+    seen["conv_weight"] = fmt(first_conv.weight)
+    return seen
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return repr(value)
+
+
+# --- report -------------------------------------------------------------------------
+
+
+def machine_info() -> dict[str, Any]:
+    import torch
+
+    flags: set[str] = set()
+    model = None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
+            elif line.startswith("model name") and model is None:
+                model = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    try:
+        capability = torch.backends.cpu.get_cpu_capability()
+    except AttributeError:
+        capability = None
+    return {
+        "cpus": os.cpu_count(),
+        "cpu_model": model,
+        "cpu_flags": {flag: flag in flags for flag in CPU_FLAGS},
+        "native_bfloat16": bool({"avx512_bf16", "amx_bf16"} & flags),
+        "torch_cpu_capability": capability,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "mkldnn": torch.backends.mkldnn.is_available(),
+    }
+
+
+def git_info() -> dict[str, Any]:
+    def git(*args: str) -> str | None:
+        try:
+            return subprocess.run(
+                ["git", *args], cwd=REPO, capture_output=True, text=True, check=True
+            ).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "git_commit": git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+    }
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def format_table(report: dict[str, Any]) -> str:
+    s, p = report["setting"], report["phases_median_s"]
+    lines = [
+        f"roofline: F = {s['envs']} envs x {s['steps']} steps = {s['frames']} frames, "
+        f"{s['epochs']} epoch(s) x {s['minibatches']} minibatches of {s['minibatch_frames']}, "
+        f"seq_len {s['seq_len']}, dtype {s['dtype']}, {s['threads']} threads, "
+        f"value_head {s['model_config'].get('value_head')}"
+        + (
+            f" (N_b {s['model_config'].get('num_value_heads')})"
+            if s["model_config"].get("value_head") == "dve"
+            else ""
+        )
+        + (", channels_last" if s["channels_last"] else ""),
+        "",
+        f"{'phase':<34}{'median s':>10}",
+    ]
+    for key in (
+        "rollout_inference_s",
+        "rollout_inference_with_values_s",
+        "value_pass_s",
+        "learner_s",
+    ):
+        lines.append(f"{key:<34}{p[key]:>10.3f}")
+    lines += ["", f"{'value pass chunk (frames)':<34}{'s':>10}"]
+    for c, t in report["value_pass_chunked_s"].items():
+        mark = "  <- best" if int(c) == report["value_pass_best_chunk_frames"] else ""
+        lines.append(f"{c:<34}{t:>10.3f}{mark}")
+    lines += [
+        "",
+        f"{'bound (env steps/s)':<34}{'':>10}",
+        f"{'with values from the rollout':<34}{report['bound_with_rollout_values']:>10.1f}",
+        f"{'with a separate value pass':<34}{report['bound_with_value_pass']:>10.1f}",
+        f"{'with the best chunked value pass':<34}{report['bound_with_best_chunked_value_pass']:>10.1f}",
+    ]
+    cont = report.get("contention") or {}
+    if cont.get("cpu_per_wall") is not None:
+        lines.append(
+            f"cpu/wall {cont['cpu_per_wall']:.2f} (threads {s['threads']}), load average "
+            f"{cont['loadavg_1min_before']:.2f} -> {cont['loadavg_1min_after']:.2f}"
+        )
+    comp = report.get("compile")
+    if comp is not None:
+        lines.append("")
+        if comp["ok"]:
+            lines += [
+                f"torch.compile learner: compile {comp['compile_s']:.1f} s, steady "
+                f"{comp['learner_s']:.3f} s vs eager {p['learner_s']:.3f} s "
+                f"(x{comp['speedup_vs_eager']:.2f}); bounds {comp['bound_with_rollout_values']:.1f} "
+                f"/ {comp['bound_with_value_pass']:.1f} env steps/s",
+            ]
+        else:
+            lines.append(f"torch.compile learner failed: {comp['error'][:300]}")
+    return "\n".join(lines)
+
+
+# --- CLI ----------------------------------------------------------------------------
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer")
+    return value
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a JSON object")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--model-config",
+        type=_json_object,
+        default={},
+        metavar="JSON",
+        help="merged into the module's model_config defaults",
+    )
+    parser.add_argument(
+        "--dtype",
+        default="float32",
+        help="the CNN's compute dtype (model_config['cnn_compute_dtype']): float32, bfloat16 "
+        "(or any other value the module's COMPUTE_DTYPES allows, e.g. auto)",
+    )
+    parser.add_argument("--threads", type=_positive_int, default=2, help="torch.set_num_threads")
+    parser.add_argument("--envs", type=_positive_int, default=32)
+    parser.add_argument("--steps", type=_positive_int, default=64)
+    parser.add_argument("--epochs", type=_positive_int, default=1)
+    parser.add_argument("--minibatches", type=_positive_int, default=4)
+    parser.add_argument("--seq-len", type=_positive_int, default=32)
+    parser.add_argument("--repeats", type=_positive_int, default=3)
+    parser.add_argument(
+        "--value-chunks",
+        type=_positive_int,
+        nargs="+",
+        default=list(DEFAULT_VALUE_CHUNK_FRAMES),
+        metavar="FRAMES",
+        help="value-pass chunk sizes in frames (the whole batch F is added)",
+    )
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--channels-last", action="store_true", help="trial: channels_last CNN")
+    parser.add_argument("--compile", action="store_true", help="trial: torch.compile the learner")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setting = dict(
+        dtype=args.dtype,
+        threads=args.threads,
+        envs=args.envs,
+        steps=args.steps,
+        epochs=args.epochs,
+        minibatches=args.minibatches,
+        seq_len=args.seq_len,
+        repeats=args.repeats,
+        value_chunk_frames=tuple(args.value_chunks),
+    )
+    try:
+        check_setting(args.model_config, **setting)
+    except SettingError as exc:
+        parser.error(f"argument {exc.flag}: {exc.message}")
+
+    result = measure_bound(
+        args.model_config,
+        **setting,
+        channels_last=args.channels_last,
+        compile_learner=args.compile,
+        log=lambda message: print(message, flush=True),
+    )
+    report = {**result, "machine": machine_info(), **git_info()}
+    write_json_atomic(args.out, report)
+    print()
+    print(format_table(report))
+    print(f"written: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
