@@ -596,16 +596,19 @@ def _jsonable(value):
 def machine_info() -> dict[str, Any]:
     import torch
 
+    from dve_rllib.models.precision import cpu_bfloat16_flags
+
+    try:
+        cpuinfo = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        cpuinfo = ""
     flags: set[str] = set()
     model = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags") and not flags:
-                flags = set(line.split(":", 1)[1].split())
-            elif line.startswith("model name") and model is None:
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags") and not flags:
+            flags = set(line.split(":", 1)[1].split())
+        elif line.startswith("model name") and model is None:
+            model = line.split(":", 1)[1].strip()
     try:
         capability = torch.backends.cpu.get_cpu_capability()
     except AttributeError:
@@ -614,7 +617,7 @@ def machine_info() -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "cpu_model": model,
         "cpu_flags": {flag: flag in flags for flag in CPU_FLAGS},
-        "native_bfloat16": bool({"avx512_bf16", "amx_bf16"} & flags),
+        "native_bfloat16": bool(cpu_bfloat16_flags(cpuinfo)),
         "torch_cpu_capability": capability,
         "platform": platform.platform(),
         "python": platform.python_version(),

@@ -49,7 +49,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -330,41 +329,35 @@ def _learner_device_report(learner) -> dict:
 
 
 def measure_bounds(variants, args) -> dict[str, dict]:
-    """The plain-torch bound of each distinct (model, dtype) among ``variants``."""
+    """The plain-torch bound of each variant (measured once per distinct model and dtype)."""
     from benchmarks.roofline import measure_bound
 
-    bounds: dict[tuple, dict] = {}
+    by_model: dict[tuple[str, str], dict] = {}
+    bounds: dict[str, dict] = {}
     for variant in variants:
         if variant == "stock":
             continue
-        model_config, dve, _ = module_config(variant)
-        key = (dve["value_head"], model_config["cnn_compute_dtype"])
-        if key in bounds:
-            continue
-        print(f"[bound] {key[0]} critic, {key[1]} CNN (plain torch) ...", flush=True)
-        head = {"value_head": "dve", "num_value_heads": 3} if key[0] == "dve" else {}
-        bounds[key] = measure_bound(
-            head,
-            dtype=key[1],
-            threads=2,
-            envs=args.envs,
-            steps=args.train_batch // args.envs,
-            epochs=args.epochs,
-            minibatches=args.train_batch // args.minibatch,
-            seq_len=32,
-            repeats=args.bound_repeats,
-            value_chunk_frames=(512,),
-        )
-    return {
-        variant: bounds[
-            (
-                module_config(variant)[1]["value_head"],
-                module_config(variant)[0]["cnn_compute_dtype"],
+        value_head, dtype, _ = PROJECT_VARIANTS[variant]
+        if (value_head, dtype) not in by_model:
+            print(f"[bound] {value_head} critic, {dtype} CNN (plain torch) ...", flush=True)
+            dve = module_config(variant)[1]
+            head = {"value_head": value_head}
+            if "num_heads" in dve:
+                head["num_value_heads"] = dve["num_heads"]
+            by_model[value_head, dtype] = measure_bound(
+                head,
+                dtype=dtype,
+                threads=2,
+                envs=args.envs,
+                steps=args.train_batch // args.envs,
+                epochs=args.epochs,
+                minibatches=args.train_batch // args.minibatch,
+                seq_len=32,
+                repeats=args.bound_repeats,
+                value_chunk_frames=(512,),
             )
-        ]
-        for variant in variants
-        if variant != "stock"
-    }
+        bounds[variant] = by_model[value_head, dtype]
+    return bounds
 
 
 #: The issue's targets: fraction of the bound with values from the rollout, and DVE's overhead.
@@ -441,7 +434,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from dve_rllib.models.precision import cpu_bfloat16_flags, resolve_compute_dtype
+    from benchmarks.roofline import machine_info
+    from dve_rllib.models.precision import resolve_compute_dtype
 
     # Before Ray starts, in this process: the plain-torch bound of each model.
     bounds = {} if args.no_bound else measure_bounds(args.variants, args)
@@ -500,11 +494,7 @@ def main(argv: list[str] | None = None) -> int:
             "warmup_rounds": args.warmup,
         },
         "machine": {
-            "cpus": os.cpu_count(),
-            "platform": platform.platform(),
-            "processor": _cpu_model(),
-            "python": platform.python_version(),
-            "cpu_bfloat16_flags": cpu_bfloat16_flags(),
+            **machine_info(),
             "cnn_compute_dtype_auto": resolve_compute_dtype("auto", "cpu"),
         },
         "git_commit": _git_commit(),
@@ -544,16 +534,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"cnn_compute_dtype 'auto' on this CPU: {report['machine']['cnn_compute_dtype_auto']}")
     print(f"written: {args.out}")
     return 0
-
-
-def _cpu_model() -> str | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or None
 
 
 def _git_commit() -> str | None:

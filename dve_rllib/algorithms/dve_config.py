@@ -21,11 +21,12 @@ from dve_rllib.checks import is_int, is_number
 
 VALUE_HEADS = ("scalar", "dve")
 MU_INPUTS = ("lstm", "cnn")
-# model_config keys that the DVE options own (auto-included from the dve_ fields).
+# model_config keys that config options own (auto-included from those options):
+# model_config key -> (the setter to use, the flat config key).
 _DVE_MODEL_KEYS = {
-    "value_head": "value_head",
-    "num_value_heads": "num_heads",
-    "mu_input": "mu_input",
+    "value_head": (".dve(value_head=...)", "dve_value_head"),
+    "num_value_heads": (".dve(num_heads=...)", "dve_num_heads"),
+    "mu_input": (".dve(mu_input=...)", "dve_mu_input"),
 }
 
 
@@ -120,12 +121,16 @@ class DVEConfigMixin:
             self._plateau_rule().check()
         except ValueError as err:
             raise ValueError(f"dve_plateau_*: {err}") from None
+        self.check_owned_model_keys(_DVE_MODEL_KEYS, "the DVE options")
+
+    def check_owned_model_keys(self, owned: dict[str, tuple[str, str]], owner: str) -> None:
+        """Raises ValueError if the user's model_config sets a key that ``owner`` sets."""
         user_model_config = self._model_config if isinstance(self._model_config, dict) else {}
-        for key, option in _DVE_MODEL_KEYS.items():
+        for key, (setter, config_key) in owned.items():
             if key in user_model_config:
                 raise ValueError(
-                    f"model_config[{key!r}] is set by the DVE options; use "
-                    f".dve({option}=...) or the config key 'dve_{option}' instead"
+                    f"model_config[{key!r}] is set by {owner}; use "
+                    f"{setter} or the config key {config_key!r} instead"
                 )
 
     def make_cc_schedule(self) -> CCSchedule:

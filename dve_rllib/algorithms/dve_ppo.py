@@ -123,13 +123,10 @@ class DVEPPOConfig(DVEConfigMixin, PPOConfig):
         for name in ("reward_normalization", "values_from_rollout"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} = {getattr(self, name)!r}; must be true or false")
-        user_model_config = self._model_config if isinstance(self._model_config, dict) else {}
-        if "values_in_rollout" in user_model_config:
-            raise ValueError(
-                "model_config['values_in_rollout'] is set by the training option "
-                "values_from_rollout; use .training(values_from_rollout=...) or the "
-                "config key 'values_from_rollout' instead"
-            )
+        self.check_owned_model_keys(
+            {"values_in_rollout": (".training(values_from_rollout=...)", "values_from_rollout")},
+            "the training option values_from_rollout",
+        )
 
     @property
     def _model_config_auto_includes(self) -> dict:

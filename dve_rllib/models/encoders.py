@@ -43,6 +43,37 @@ class _ConvSequence(nn.Module):
         return self.res1(self.res0(self.pool(self.conv(x))))
 
 
+def _conv_stacks(
+    frame_shape: Sequence[int], channels: Sequence[int]
+) -> tuple[nn.Sequential, int, int, int]:
+    """IMPALA conv sequences over [H, W, C] frames: (stacks, out channels, out height, out width)."""
+    height, width, in_channels = frame_shape
+    stacks = []
+    for out_channels in channels:
+        stacks.append(_ConvSequence(in_channels, out_channels))
+        in_channels = out_channels
+        height, width = (height + 1) // 2, (width + 1) // 2
+    return nn.Sequential(*stacks), in_channels, height, width
+
+
+def _check_compute_dtype(compute_dtype: str) -> str:
+    if compute_dtype not in COMPUTE_DTYPES:
+        raise ValueError(f"compute_dtype {compute_dtype!r}; allowed: {list(COMPUTE_DTYPES)}")
+    return compute_dtype
+
+
+def _frames_nchw(frames: torch.Tensor) -> torch.Tensor:
+    """[N, H, W, C] frames (uint8 scaled to [0, 1]) as float32 [N, C, H, W].
+
+    The permute is a channels-last view, which oneDNN likes.
+    """
+    if frames.dtype == torch.uint8:
+        x = frames.to(torch.float32) / 255.0
+    else:
+        x = frames.to(torch.float32)
+    return x.permute(0, 3, 1, 2)
+
+
 class ImpalaCNN(nn.Module):
     """IMPALA CNN as used by Cobbe et al. (2019) for ProcGen.
 
@@ -62,27 +93,15 @@ class ImpalaCNN(nn.Module):
         compute_dtype: str = "auto",
     ):
         super().__init__()
-        if compute_dtype not in COMPUTE_DTYPES:
-            raise ValueError(f"compute_dtype {compute_dtype!r}; allowed: {list(COMPUTE_DTYPES)}")
-        self.compute_dtype = compute_dtype
+        self.compute_dtype = _check_compute_dtype(compute_dtype)
         if len(obs_shape) != 3:
             raise ValueError(f"ImpalaCNN needs [H, W, C] observations, got shape {obs_shape}")
-        height, width, in_channels = obs_shape
-        stacks = []
-        for out_channels in channels:
-            stacks.append(_ConvSequence(in_channels, out_channels))
-            in_channels = out_channels
-            height, width = (height + 1) // 2, (width + 1) // 2
-        self.stacks = nn.Sequential(*stacks)
+        self.stacks, in_channels, height, width = _conv_stacks(obs_shape, channels)
         self.fc = nn.Linear(in_channels * height * width, out_dim)
         self.out_dim = out_dim
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        if frames.dtype == torch.uint8:
-            x = frames.to(torch.float32) / 255.0
-        else:
-            x = frames.to(torch.float32)
-        x = x.permute(0, 3, 1, 2)  # NHWC -> NCHW (a channels-last view, which oneDNN likes)
+        x = _frames_nchw(frames)
         if autocast_dtype(self.compute_dtype, x.device.type) is not None:
             # Mixed precision: weights stay float32, the convolutions run in
             # bfloat16 (2.4x faster fwd+bwd on a CPU with AVX512-BF16), the
@@ -131,17 +150,10 @@ class _FrameFeatureMap(nn.Module):
         compute_dtype: str = "auto",
     ):
         super().__init__()
-        if compute_dtype not in COMPUTE_DTYPES:
-            raise ValueError(f"compute_dtype {compute_dtype!r}; allowed: {list(COMPUTE_DTYPES)}")
+        self.compute_dtype = _check_compute_dtype(compute_dtype)
         if not channels:
             raise ValueError("the frame encoder needs at least one conv sequence (cnn_channels)")
-        self.compute_dtype = compute_dtype
-        height, width, in_channels = frame_shape
-        stacks = []
-        for out_channels in channels:
-            stacks.append(_ConvSequence(in_channels, out_channels))
-            in_channels = out_channels
-            height, width = (height + 1) // 2, (width + 1) // 2
+        self.stacks, in_channels, height, width = _conv_stacks(frame_shape, channels)
         if height < grid[0] or width < grid[1]:
             # Adaptive pooling would then repeat cells instead of summarising them.
             raise ValueError(
@@ -150,16 +162,11 @@ class _FrameFeatureMap(nn.Module):
                 f"smaller than the {grid[0]}x{grid[1]} grid: use larger frames or fewer "
                 "cnn_channels"
             )
-        self.stacks = nn.Sequential(*stacks)
         self.pool = nn.AdaptiveAvgPool2d(grid)
         self.out_channels = in_channels
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        if frames.dtype == torch.uint8:
-            x = frames.to(torch.float32) / 255.0
-        else:
-            x = frames.to(torch.float32)
-        x = x.permute(0, 3, 1, 2)
+        x = _frames_nchw(frames)
         if autocast_dtype(self.compute_dtype, x.device.type) is not None:
             with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
                 x = torch.relu(self.stacks(x))

@@ -61,6 +61,13 @@ def test_dve_keys_in_model_config_are_refused():
     )
     with pytest.raises(ValueError, match="num_value_heads.*dve_num_heads"):
         config.validate()
+    config = (
+        DVEPPOConfig()
+        .environment("CartPole-v1")
+        .rl_module(model_config={"values_in_rollout": False})
+    )
+    with pytest.raises(ValueError, match="values_in_rollout.*values_from_rollout"):
+        config.validate()
 
 
 def test_valid_config_passes_validation():
