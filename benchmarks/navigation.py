@@ -84,7 +84,7 @@ def training_steps_per_second(num_env_runners: int, iterations: int, warmup: int
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=120, lr=1e-3, entropy_coeff=0.01, vf_loss_coeff=0.5)
         .rl_module(model_config=MODEL)
-        .dve(value_head="dve", num_heads=3, cc_schedule="always")
+        .dve(dve_value_head="dve", dve_num_heads=3, dve_cc_schedule="always")
         .reporting(min_time_s_per_iteration=5)
     )
     algo = config.build_algo()
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "navigation.json")
     args = parser.parse_args(argv)
 
-    from dve_rllib.envs.navigation.miniworld_backend import export_savn_offline
+    from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
 
     report = {"machine": platform.platform(), "cpus": os.cpu_count(), "scenes": SCENES, **FRAME}
     miniworld = {"backend": "miniworld", **FRAME, "scenes": SCENES, "room_types": ["kitchen"]}

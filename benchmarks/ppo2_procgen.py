@@ -51,15 +51,15 @@ CRITICS = {
 #: (label, .dve() schedule options) of the schedule study, scaled to ~100k env steps:
 #: the plateau rule looks at 15k-step windows from 20k on; pre-training is 30k steps.
 SCHEDULES = {
-    "always": {"cc_schedule": "always"},
+    "always": {"dve_cc_schedule": "always"},
     "plateau": {
-        "cc_schedule": "plateau",
-        "plateau_window_env_steps": 15_000,
-        "plateau_min_growth": 0.05,
-        "plateau_patience": 3,
-        "plateau_min_env_steps": 20_000,
+        "dve_cc_schedule": "plateau",
+        "dve_plateau_window_env_steps": 15_000,
+        "dve_plateau_min_growth": 0.05,
+        "dve_plateau_patience": 3,
+        "dve_plateau_min_env_steps": 20_000,
     },
-    "after": {"cc_schedule": "after", "cc_after_env_steps": 30_000},
+    "after": {"dve_cc_schedule": "after", "dve_cc_after_env_steps": 30_000},
 }
 #: (label, cnn_compute_dtype) of the precision study.
 PRECISIONS = {"float32": "float32", "bfloat16": "bfloat16"}
@@ -85,7 +85,7 @@ def build_config(study: str, label: str, seed: int):
     elif study == "precision":
         options = variants.dve_options("ppo")
     else:
-        options = variants.dve_options("sparse_dve", cc_schedule=SCHEDULES[label])
+        options = variants.dve_options("sparse_dve", schedule=SCHEDULES[label])
     return (
         DVEPPOConfig()
         .environment("procgen", env_config=train_levels)

@@ -28,7 +28,7 @@ around PPO's three calls; inside the env runners, env stepping, module
 inference and the two connector pipelines are RLlib's own per-step timers
 (means) times the steps per env runner, and ``episode_bookkeeping_s`` is the
 rest of ``sample()``; inside the learner, the project's timers
-(``DVELearnerMixin``): learner connector, forward, loss, backward, gradient
+(``PhaseTimersMixin``): learner connector, forward, loss, backward, gradient
 clipping, optimizer, per iteration.
 
 Setting (default): coinrun easy, train batch 2048, minibatch 512, 1 epoch,
@@ -80,9 +80,9 @@ def module_config(variant: str) -> tuple[dict, dict, dict]:
     value_head, dtype, from_rollout = PROJECT_VARIANTS[variant]
     model_config = {"max_seq_len": 32, "cnn_compute_dtype": dtype}
     if value_head == "scalar":
-        dve = {"value_head": "scalar", "cc_schedule": "off"}
+        dve = {"dve_value_head": "scalar", "dve_cc_schedule": "off"}
     else:
-        dve = {"value_head": "dve", "num_heads": 3, "cc_schedule": "always"}
+        dve = {"dve_value_head": "dve", "dve_num_heads": 3, "dve_cc_schedule": "always"}
     return model_config, dve, {"values_from_rollout": from_rollout}
 
 
@@ -229,7 +229,7 @@ def inner_phases(result: dict, steps_per_runner: int) -> dict[str, float | None]
     phases["episode_bookkeeping_s"] = (
         None if sample is None or len(known) < 4 else max(0.0, sample - sum(known))
     )
-    from dve_rllib.algorithms.dve_learner import DVE_TIMERS, LEARNER_PHASES
+    from dve_rllib.algorithms.phase_timers import DVE_TIMERS, LEARNER_PHASES
 
     learner = result.get("learners", {}).get("__all_modules__", {}).get(DVE_TIMERS, {})
     for name in LEARNER_PHASES:
@@ -341,9 +341,9 @@ def measure_bounds(variants, args) -> dict[str, dict]:
         if (value_head, dtype) not in by_model:
             print(f"[bound] {value_head} critic, {dtype} CNN (plain torch) ...", flush=True)
             dve = module_config(variant)[1]
-            head = {"value_head": value_head}
-            if "num_heads" in dve:
-                head["num_value_heads"] = dve["num_heads"]
+            head = {"dve_value_head": value_head}
+            if "dve_num_heads" in dve:
+                head["dve_num_heads"] = dve["dve_num_heads"]
             by_model[value_head, dtype] = measure_bound(
                 head,
                 dtype=dtype,

@@ -2,32 +2,41 @@
 
 Importing the package imports neither Ray nor RLlib: the maths
 (``dve_rllib.losses``), the DVE head (``dve_rllib.models.value_heads``), the
-envs and the variants table stay plain Python/torch. The RLlib parts load
-when first used: ``from dve_rllib import DVEPPOConfig`` (or ``import
-dve_rllib.algorithms``) imports RLlib and calls :func:`register`, so a user's
-script can then name ``"DVEPPO"``, ``"procgen"`` and ``"dve_testbed"`` in Tune
-or in ``.environment(...)``, as RLlib users do after importing an
-algorithm's package. ``rllib train file`` calls :func:`register` itself
-before it reads ``run:`` and ``env:`` of an experiment file.
+options table (``dve_rllib.options``), the envs and the variants table stay
+plain Python/torch. The RLlib parts load when first used (``from dve_rllib
+import DVEPPOConfig``). Nothing registers on import: :func:`register` is the
+one entry that names ``"DVEPPO"``, ``"DVEIMPALA"``, ``"procgen"``,
+``"dve_testbed"`` and ``"navigation"`` in Tune's registry, so that a script
+can use those names in Tune or in ``.environment(...)``. The ``rllib``
+command calls it itself before it reads ``run:`` and ``env:`` of an
+experiment file.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["DVEIMPALA", "DVEIMPALAConfig", "DVEPPO", "DVEPPOConfig", "register"]
+__all__ = ["DVEIMPALA", "DVEIMPALAConfig", "DVEPPO", "DVEPPOConfig", "PPO2Config", "register"]
 __version__ = "0.1.0"
 
 
 def register() -> None:
-    """Registers the envs and algorithms with Ray Tune's registry (idempotent).
+    """Registers the envs and algorithms with Ray Tune's registry, for this driver process.
 
     Names: envs ``"procgen"``, ``"dve_testbed"`` and ``"navigation"``,
-    algorithms ``"DVEPPO"`` and ``"DVEIMPALA"``.
-    Call it in the driver before Tune or RLlib resolve those names; Ray
-    ships the registry to the env runners and learners. ``ray.shutdown()``
-    empties Tune's registry, so call it again after one (it is cheap).
+    algorithms ``"DVEPPO"`` and ``"DVEIMPALA"``. Call it once in the driver
+    before Tune or RLlib resolve those names (idempotent, cheap); Ray ships the
+    registry to the env runners and learners of the job. Tune keeps its
+    registry per Ray job, so the names are registered again after every later
+    ``ray.init`` of this process (a new job, e.g. after ``ray.shutdown()``).
     """
+    from dve_rllib import rllib_private
+
+    _register_names()
+    rllib_private.run_after_each_ray_init(_register_names_for_this_job)
+
+
+def _register_names() -> None:
     from ray.tune.registry import register_trainable
 
     from dve_rllib.algorithms.dve_impala import DVEIMPALA
@@ -39,9 +48,16 @@ def register() -> None:
     register_trainable("DVEIMPALA", DVEIMPALA)
 
 
+def _register_names_for_this_job() -> None:
+    from dve_rllib import rllib_private
+
+    rllib_private.key_tune_registry_by_this_job()
+    _register_names()
+
+
 def __getattr__(name: str) -> Any:
     # The algorithm imports RLlib; load it only when asked for.
-    if name in ("DVEIMPALA", "DVEIMPALAConfig", "DVEPPO", "DVEPPOConfig"):
+    if name in ("DVEIMPALA", "DVEIMPALAConfig", "DVEPPO", "DVEPPOConfig", "PPO2Config"):
         from dve_rllib import algorithms
 
         return getattr(algorithms, name)

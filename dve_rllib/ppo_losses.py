@@ -22,11 +22,8 @@ from __future__ import annotations
 
 import torch
 
-#: ``value_clipping`` options: ppo2's clipping of the value change, RLlib's clamp of
-#: the squared error, or the plain squared error.
-VALUE_CLIPPING = ("ppo2", "rllib", "none")
-#: ``advantage_normalization`` options: per minibatch (ppo2) or per train batch (RLlib).
-ADVANTAGE_NORMALIZATION = ("minibatch", "batch")
+# The choices live with the other options' (one table); re-exported for the loss's readers.
+from dve_rllib.options import ADVANTAGE_NORMALIZATION, VALUE_CLIPPING
 
 __all__ = [
     "ADVANTAGE_NORMALIZATION",

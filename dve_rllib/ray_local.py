@@ -49,6 +49,7 @@ def loopback_environment() -> None:
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     # Nothing leaves the machine: no usage statistics either.
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    # Private Ray names, listed in dve_rllib.rllib_private (its test fails if they move).
     constants = sys.modules.get("ray._private.ray_constants")
     if constants is not None:
         constants.ENABLE_RAY_CLUSTER = False
@@ -134,6 +135,7 @@ def write_new_token(path: Path) -> None:
 
 
 def _refresh_ray_auth_settings() -> None:
+    # Private Ray names, listed in dve_rllib.rllib_private.
     raylet = sys.modules.get("ray._raylet")
     if raylet is None:
         return  # Ray reads the environment when it is imported

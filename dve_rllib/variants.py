@@ -12,6 +12,8 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+from dve_rllib.options import DVE_DEFAULTS, SCHEDULES
+
 # Game classes (paper sec. 6): class 1 applies L_CC from the start, class 2
 # only after a DVE pre-training phase (its explored state space saturates late).
 CLASS_1_GAMES = ("coinrun", "caveflyer", "climber", "jumper")
@@ -28,16 +30,17 @@ CLASS_2_PRETRAIN_ENV_STEPS = 50_000_000
 #: windows of the mean episode length (3 flat iterations in a row), and not
 #: before 10M env steps (5% of the run) of DVE.
 CLASS_1_PLATEAU: dict[str, Any] = {
-    "cc_schedule": "plateau",
-    "plateau_window_env_steps": 5_000_000,
-    "plateau_min_growth": 0.05,
-    "plateau_patience": 3,
-    "plateau_min_env_steps": 10_000_000,
+    "dve_cc_schedule": "plateau",
+    "dve_plateau_window_env_steps": 5_000_000,
+    "dve_plateau_min_growth": 0.05,
+    "dve_plateau_patience": 3,
+    "dve_plateau_min_env_steps": 10_000_000,
 }
 #: N_b of the tuned examples (the paper: 2-5 for ProcGen; choose per game with AIC).
-PAPER_NUM_HEADS = 3
-PAPER_K1 = 0.1
-PAPER_K2 = 1.0
+PAPER_NUM_HEADS = DVE_DEFAULTS["dve_num_heads"]
+#: L_CC's weights (the paper's; also the configs' defaults).
+PAPER_K1 = DVE_DEFAULTS["dve_k1"]
+PAPER_K2 = DVE_DEFAULTS["dve_k2"]
 
 
 #: Cobbe et al. (2019)'s PPO, as train-procgen runs OpenAI baselines' ppo2, in
@@ -114,7 +117,7 @@ def game_class(game: str) -> int | None:
 
 
 def class_cc_schedule(game: str | None) -> dict[str, Any]:
-    """The L_CC schedule of Sparse DVE for a game, as ``.dve()`` options.
+    """The L_CC schedule of Sparse DVE for a game, as ``.dve()`` options (``dve_cc_*``).
 
     Class 2 waits for the DVE pre-training phase (the paper's fixed step
     count). Class 1, where the paper applies L_CC from the start, waits for
@@ -122,11 +125,14 @@ def class_cc_schedule(game: str | None) -> dict[str, Any]:
     game (including ``None``: no game): L_CC from the first update lost the
     policy on CoinRun (returns 2.3 and 0.0 against 4.5-5.1 with a DVE phase
     first, 2 seeds) and on the multi-scene testbed (3 of 3 seeds), while the
-    plateau trigger learned as well as DVE (README, "The L_CC schedule of
-    class-1 games").
+    plateau trigger learned as well as DVE (docs/ppo2.md, "The L_CC schedule
+    of class-1 games").
     """
     if game is not None and game_class(game) == 2:
-        return {"cc_schedule": "after", "cc_after_env_steps": CLASS_2_PRETRAIN_ENV_STEPS}
+        return {
+            "dve_cc_schedule": "after",
+            "dve_cc_after_env_steps": CLASS_2_PRETRAIN_ENV_STEPS,
+        }
     return dict(CLASS_1_PLATEAU)
 
 
@@ -134,30 +140,25 @@ def dve_options(
     variant: str,
     *,
     game: str | None = None,
-    num_heads: int = PAPER_NUM_HEADS,
-    cc_schedule: Mapping[str, Any] | None = None,
+    dve_num_heads: int = PAPER_NUM_HEADS,
+    schedule: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ``DVEPPOConfig.dve(...)`` keyword arguments of a variant.
+    """The DVE options of a variant: ``.dve(...)`` arguments, also the YAML keys.
 
-    ``cc_schedule`` (``.dve()`` schedule options) replaces the game's class
-    schedule for Sparse DVE, e.g. ``{"cc_schedule": "after",
-    "cc_after_env_steps": 20_000}``.
+    ``schedule`` (the ``dve_cc_*``/``dve_plateau_*`` options) replaces the
+    game's class schedule for Sparse DVE, e.g. ``{"dve_cc_schedule": "after",
+    "dve_cc_after_env_steps": 20_000}``.
     """
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; allowed: {list(VARIANTS)}")
     spec = VARIANTS[variant]
     if not spec.uses_dve_head:
-        return {"value_head": "scalar", "cc_schedule": "off"}
-    options: dict[str, Any] = {"value_head": "dve", "num_heads": num_heads}
+        return {"dve_value_head": "scalar", "dve_cc_schedule": "off"}
+    options: dict[str, Any] = {"dve_value_head": "dve", "dve_num_heads": dve_num_heads}
     if not spec.uses_cc_loss:
-        return options | {"cc_schedule": "off"}
-    schedule = dict(cc_schedule) if cc_schedule is not None else class_cc_schedule(game)
-    return options | {"k1": PAPER_K1, "k2": PAPER_K2} | schedule
-
-
-def config_keys(options: Mapping[str, Any]) -> dict[str, Any]:
-    """``.dve()`` options as the flat config keys of a YAML file or ``params.json`` (``dve_*``)."""
-    return {f"dve_{key}": value for key, value in options.items()}
+        return options | {"dve_cc_schedule": "off"}
+    chosen = dict(schedule) if schedule is not None else class_cc_schedule(game)
+    return options | {"dve_k1": PAPER_K1, "dve_k2": PAPER_K2} | chosen
 
 
 def variant_of(config: Mapping[str, Any]) -> str | None:
@@ -173,6 +174,6 @@ def variant_of(config: Mapping[str, Any]) -> str | None:
         return "ppo"
     if head == "dve" and schedule == "off":
         return "dve"
-    if head == "dve" and schedule in ("always", "after", "plateau"):
+    if head == "dve" and schedule in SCHEDULES and schedule != "off":
         return "sparse_dve"
     return None

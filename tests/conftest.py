@@ -16,12 +16,22 @@ from __future__ import annotations
 import atexit
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
 import pytest
 
 from dve_rllib.ray_local import loopback_environment, start_local_head, token_authentication
+
+# One OpenMP/BLAS thread in this process and the ones it spawns (Ray's workers
+# already get one): the tests' models are tiny, and on the 2 cores that the
+# driver shares with its env runners and learners, an intra-op thread pool spins
+# waiting for descheduled threads (measured: the true-values CLI test took 146 s
+# with 2 threads, 39 s with 1). Set before torch is imported; a given value wins.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+if "torch" in sys.modules:  # imported by a plugin before this file: its pool is set already
+    sys.modules["torch"].set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 # Before any Ray process starts, in this process and the ones it spawns.
 loopback_environment()
@@ -69,33 +79,16 @@ def tiny_checkpoint(ray_cluster, tmp_path_factory):
     """
     import ray
 
-    from dve_rllib import DVEPPOConfig
+    from tests.integration.small import COINRUN_LEVELS, tiny_dveppo_config
 
-    config = (
-        DVEPPOConfig()
-        .environment(
-            "procgen",
-            env_config={
-                "env_name": "coinrun",
-                "distribution_mode": "easy",
-                "num_levels": 20,
-                "level_split": "train",
-            },
-        )
-        .env_runners(num_env_runners=0, num_envs_per_env_runner=4, rollout_fragment_length=32)
-        .env_runners(gym_env_vectorize_mode="vector_entry_point")
-        .training(train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1)
-        .rl_module(
-            model_config={
-                "cnn_channels": (4, 8, 8),
-                "cnn_out_dim": 32,
-                "lstm_cell_size": 16,
-                "max_seq_len": 16,
-            }
-        )
-        .dve(value_head="dve", num_heads=3, cc_schedule="always")
-        .debugging(seed=3)
-    )
+    # 20 levels: the analysis tests name the agent's training levels (seeds 0..19).
+    config = tiny_dveppo_config(
+        seed=3,
+        env_config={**COINRUN_LEVELS, "num_levels": 20},
+        dve_value_head="dve",
+        dve_num_heads=3,
+        dve_cc_schedule="always",
+    ).env_runners(num_envs_per_env_runner=4)
     ray.init(address=ray_cluster.address, log_to_driver=False)
     try:
         algo = config.build_algo()

@@ -1,4 +1,7 @@
-"""The plain parts import no Ray; registration is one explicit call."""
+"""The plain parts import no Ray; registration is one explicit call; layers import downwards."""
+
+import ast
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +15,7 @@ RAY_FREE = (
     "dve_rllib.models.columns",
     "dve_rllib.metrics",
     "dve_rllib.variants",
+    "dve_rllib.options",
     "dve_rllib.envs",
     "dve_rllib.tuned_examples",
 )
@@ -22,13 +26,18 @@ def test_module_imports_no_ray(module):
     assert top_level(modules_loaded_by(f"import {module}"), ("ray",)) == []
 
 
-def test_the_algorithm_package_imports_rllib_and_registers():
+def test_the_algorithm_package_imports_rllib_and_registers_nothing_until_register():
     # The control: the check above would see RLlib if it were imported. The
-    # registration is asserted in the child, so a failure is its traceback.
+    # registry is asserted in the child, so a failure is its traceback.
     code = (
         "import dve_rllib.algorithms\n"
         "from ray.tune.registry import ENV_CREATOR, TRAINABLE_CLASS, _global_registry\n"
+        "assert not _global_registry.contains(TRAINABLE_CLASS, 'DVEPPO')\n"
+        "assert not _global_registry.contains(ENV_CREATOR, 'procgen')\n"
+        "import dve_rllib\n"
+        "dve_rllib.register()\n"
         "assert _global_registry.contains(TRAINABLE_CLASS, 'DVEPPO')\n"
+        "assert _global_registry.contains(TRAINABLE_CLASS, 'DVEIMPALA')\n"
         "assert _global_registry.contains(ENV_CREATOR, 'procgen')\n"
         "assert _global_registry.contains(ENV_CREATOR, 'dve_testbed')"
     )
@@ -47,7 +56,11 @@ def test_package_attributes_load_lazily():
 @pytest.mark.parametrize(
     "module, forbidden",
     [
-        ("dve_rllib.algorithms", ("dve_rllib.analysis", "dve_rllib.cli")),  # training
+        (  # training
+            "dve_rllib.algorithms",
+            ("dve_rllib.analysis", "dve_rllib.cli", "dve_rllib.experiments"),
+        ),
+        ("dve_rllib.models", ("dve_rllib.algorithms", "dve_rllib.analysis", "dve_rllib.cli")),
         ("dve_rllib.envs", ("dve_rllib.models", "dve_rllib.algorithms")),
         ("dve_rllib.analysis.results", ("dve_rllib.cli",)),
         ("dve_rllib.analysis.testbed_study", ("dve_rllib.cli",)),
@@ -56,3 +69,32 @@ def test_package_attributes_load_lazily():
 def test_layers_import_only_downwards(module, forbidden):
     loaded = sorted(m for m in modules_loaded_by(f"import {module}") if m.startswith("dve_rllib"))
     assert not [m for m in loaded if m.startswith(forbidden)], loaded
+
+
+PACKAGE = Path(__file__).resolve().parents[1] / "dve_rllib"
+
+
+def _root_names_imported(path: Path) -> list[str]:
+    """What ``path`` takes from the package root itself (not from a submodule of it)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found += [alias.name for alias in node.names if alias.name == "dve_rllib"]
+        elif isinstance(node, ast.ImportFrom) and node.module == "dve_rllib" and node.level == 0:
+            for alias in node.names:
+                submodule = PACKAGE / alias.name
+                if not (submodule.with_suffix(".py").is_file() or submodule.is_dir()):
+                    found.append(f"from dve_rllib import {alias.name}")
+    return found
+
+
+@pytest.mark.parametrize("layer", ["algorithms", "models", "connectors", "envs"])
+def test_lower_layers_do_not_import_the_package_root(layer):
+    # The root (register(), the lazy DVEPPOConfig) sits above every layer: a layer
+    # that imported it, e.g. to register on import, would run an arrow upwards.
+    offenders = {
+        str(path.relative_to(PACKAGE)): names
+        for path in sorted((PACKAGE / layer).rglob("*.py"))
+        if (names := _root_names_imported(path))
+    }
+    assert offenders == {}

@@ -4,8 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib import variants
-from dve_rllib.cli import experiment
+from dve_rllib import experiments, variants
 from dve_rllib.tuned_examples import EXAMPLES_DIR, example_names, example_path, generate
 
 TUNED = Path(__file__).resolve().parents[1] / "tuned_examples"
@@ -14,7 +13,18 @@ YAMLS = sorted(TUNED.glob("*.yaml"))
 
 
 def test_generated_files_are_current():
-    assert generate.main(["--check"]) == 0
+    assert generate.stale_files() == [], "stale: run rllib example generate"
+
+
+def test_rllib_example_generate_writes_and_checks(tmp_path):
+    from dve_rllib.cli.main import main
+
+    assert main(["example", "generate", "--check"]) == 0
+    # Into another folder: everything is written there, then current.
+    assert generate.stale_files(tmp_path) == list(generate.all_files())
+    assert generate.write_files(tmp_path) and generate.stale_files(tmp_path) == []
+    (tmp_path / "coinrun_short.yaml").write_text("# edited\n")
+    assert generate.stale_files(tmp_path) == ["coinrun_short.yaml"]
 
 
 def test_every_game_has_its_three_variants():
@@ -28,13 +38,13 @@ def test_every_game_has_its_three_variants():
 def test_each_file_passes_the_cli_validation(path):
     # The same checks `rllib train file` runs before starting Ray
     # (keys, types, the algorithm's own validate()).
-    for spec in experiment.parse_experiments(experiment.load_yaml(path), str(path)):
-        prepared = experiment.prepare_experiment(spec)
+    for spec in experiments.load(path):
+        prepared = experiments.prepare(spec)
         assert prepared is not None
 
 
 def _config(name):
-    [spec] = experiment.parse_experiments(experiment.load_yaml(TUNED / name), name)
+    [spec] = experiments.load(TUNED / name)
     return spec.config
 
 
@@ -83,9 +93,7 @@ def test_an_unknown_example_name_suggests_the_close_ones():
 
 
 def test_the_k1_k2_search_switches_cc_on_before_ashas_first_cut():
-    [spec] = experiment.parse_experiments(
-        experiment.load_yaml(TUNED / "coinrun_k1_k2_search.yaml"), "search"
-    )
+    [spec] = experiments.load(TUNED / "coinrun_k1_k2_search.yaml")
     config = spec.config
     assert config["dve_cc_schedule"] == "after"
     assert set(config["dve_k1"]) == {"loguniform"} and set(config["dve_k2"]) == {"choice"}

@@ -1,29 +1,34 @@
-"""DVEPPO and DVEIMPALA: the algorithms, their configs and learners, the L_CC schedule.
+"""The algorithms: PPO2Config (the paper's ppo2 baseline), DVEPPO and DVEIMPALA, the L_CC schedule.
 
-Importing this package imports RLlib and registers the project's envs and
-algorithms with Tune (:func:`dve_rllib.register`), so that ``"DVEPPO"`` and
-``"procgen"`` can be named right after ``from dve_rllib.algorithms import ...``.
+Files, by what they hold:
+
+- ``ppo2.py``, ``ppo2_learner.py``, ``minibatches.py``: ppo2's PPO (config,
+  learner, minibatches), usable without DVE.
+- ``dve_config.py``, ``dve_algorithm.py``: the DVE options (``.dve(...)``) and
+  the algorithm side of L_CC (the schedule, its state and results), for any
+  RLlib algorithm.
+- ``cc_schedule.py``: when L_CC is on (plain Python); ``cc_loss.py``: the
+  learner side of L_CC; ``phase_timers.py``: the learner's phase timers.
+- ``dve_ppo.py``, ``dve_impala.py``, ``dve_learners.py``: DVEPPO and
+  DVEIMPALA, their configs and learners.
+
+Importing registers nothing: call :func:`dve_rllib.register` to name
+``"DVEPPO"``, ``"DVEIMPALA"`` or the project's envs in Tune or in
+``.environment(...)``.
 """
 
 from dve_rllib.algorithms.cc_schedule import SCHEDULES, CCSchedule, PlateauRule
 from dve_rllib.algorithms.dve_impala import DVEIMPALA, DVEIMPALAConfig
 from dve_rllib.algorithms.dve_ppo import DVEPPO, DVEPPOConfig
+from dve_rllib.algorithms.ppo2 import PPO2Config
 
 __all__ = [
     "DVEIMPALA",
     "DVEIMPALAConfig",
     "DVEPPO",
     "DVEPPOConfig",
+    "PPO2Config",
     "CCSchedule",
     "PlateauRule",
     "SCHEDULES",
 ]
-
-
-def _register() -> None:
-    from dve_rllib import register
-
-    register()
-
-
-_register()

@@ -39,17 +39,19 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-SCHEDULES = ("off", "always", "after", "plateau")
+from dve_rllib.options import DVE_DEFAULTS, SCHEDULES
+
+__all__ = ["SCHEDULES", "CCSchedule", "PlateauRule"]
 
 
 @dataclass
 class PlateauRule:
     """Parameters of the ``plateau`` schedule (see the module docstring)."""
 
-    window_env_steps: int = 5_000_000
-    min_growth: float = 0.05
-    patience: int = 3
-    min_env_steps: int = 0
+    window_env_steps: int = DVE_DEFAULTS["dve_plateau_window_env_steps"]
+    min_growth: float = DVE_DEFAULTS["dve_plateau_min_growth"]
+    patience: int = DVE_DEFAULTS["dve_plateau_patience"]
+    min_env_steps: int = DVE_DEFAULTS["dve_plateau_min_env_steps"]
 
     def check(self) -> None:
         if self.window_env_steps < 1:

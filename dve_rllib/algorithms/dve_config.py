@@ -1,7 +1,7 @@
 """The DVE options of any algorithm config: the critic, L_CC's weights and its schedule.
 
 :class:`DVEConfigMixin` goes in front of an RLlib ``AlgorithmConfig``
-subclass (``DVEPPOConfig(DVEConfigMixin, PPOConfig)``,
+subclass (``DVEPPOConfig(DVEConfigMixin, PPO2Config)``,
 ``DVEIMPALAConfig(DVEConfigMixin, IMPALAConfig)``): it adds the ``dve_``
 fields, their ``.dve(...)`` setter and checks, the project's RLModule as the
 default module, and the schedule object that the algorithm owns. Everything
@@ -10,24 +10,19 @@ else stays RLlib's own configuration.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-from dve_rllib.algorithms.cc_schedule import SCHEDULES, CCSchedule, PlateauRule
-from dve_rllib.checks import is_int, is_number
-
-VALUE_HEADS = ("scalar", "dve")
-MU_INPUTS = ("lstm", "cnn")
-# model_config keys that config options own (auto-included from those options):
-# model_config key -> (the setter to use, the flat config key).
-_DVE_MODEL_KEYS = {
-    "value_head": (".dve(value_head=...)", "dve_value_head"),
-    "num_value_heads": (".dve(num_heads=...)", "dve_num_heads"),
-    "mu_input": (".dve(mu_input=...)", "dve_mu_input"),
-}
+from dve_rllib.algorithms.cc_schedule import CCSchedule, PlateauRule
+from dve_rllib.algorithms.config_checks import (
+    check_owned_model_keys,
+    is_finite_number,
+    renamed_arguments,
+)
+from dve_rllib.checks import is_int
+from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, OLD_DVE_ARGUMENTS, SCHEDULES, VALUE_HEADS
 
 
 class DVEConfigMixin:
@@ -35,53 +30,84 @@ class DVEConfigMixin:
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
-        self.dve_value_head = "dve"
-        self.dve_num_heads = 3
-        self.dve_mu_input = "lstm"
-        self.dve_k1 = 0.1
-        self.dve_k2 = 1.0
-        self.dve_cc_schedule = "off"
-        self.dve_cc_after_env_steps = 0
-        defaults = PlateauRule()
-        self.dve_plateau_window_env_steps = defaults.window_env_steps
-        self.dve_plateau_min_growth = defaults.min_growth
-        self.dve_plateau_patience = defaults.patience
-        self.dve_plateau_min_env_steps = defaults.min_env_steps
+        self.dve_value_head = DVE_DEFAULTS["dve_value_head"]
+        self.dve_num_heads = DVE_DEFAULTS["dve_num_heads"]
+        self.dve_mu_input = DVE_DEFAULTS["dve_mu_input"]
+        self.dve_k1 = DVE_DEFAULTS["dve_k1"]
+        self.dve_k2 = DVE_DEFAULTS["dve_k2"]
+        self.dve_cc_schedule = DVE_DEFAULTS["dve_cc_schedule"]
+        self.dve_cc_after_env_steps = DVE_DEFAULTS["dve_cc_after_env_steps"]
+        self.dve_plateau_window_env_steps = DVE_DEFAULTS["dve_plateau_window_env_steps"]
+        self.dve_plateau_min_growth = DVE_DEFAULTS["dve_plateau_min_growth"]
+        self.dve_plateau_patience = DVE_DEFAULTS["dve_plateau_patience"]
+        self.dve_plateau_min_env_steps = DVE_DEFAULTS["dve_plateau_min_env_steps"]
 
     def dve(
         self,
         *,
-        value_head: str | None = NotProvided,
-        num_heads: int | None = NotProvided,
-        mu_input: str | None = NotProvided,
-        k1: float | None = NotProvided,
-        k2: float | None = NotProvided,
-        cc_schedule: str | None = NotProvided,
-        cc_after_env_steps: int | None = NotProvided,
-        plateau_window_env_steps: int | None = NotProvided,
-        plateau_min_growth: float | None = NotProvided,
-        plateau_patience: int | None = NotProvided,
-        plateau_min_env_steps: int | None = NotProvided,
+        dve_value_head: str | None = NotProvided,
+        dve_num_heads: int | None = NotProvided,
+        dve_mu_input: str | None = NotProvided,
+        dve_k1: float | None = NotProvided,
+        dve_k2: float | None = NotProvided,
+        dve_cc_schedule: str | None = NotProvided,
+        dve_cc_after_env_steps: int | None = NotProvided,
+        dve_plateau_window_env_steps: int | None = NotProvided,
+        dve_plateau_min_growth: float | None = NotProvided,
+        dve_plateau_patience: int | None = NotProvided,
+        dve_plateau_min_env_steps: int | None = NotProvided,
+        **deprecated_arguments,
     ):
-        """Sets the DVE options.
+        """Sets the DVE options (defaults in :data:`dve_rllib.options.DVE_DEFAULTS`).
 
         Args:
-            value_head: "dve" (N_b hypotheses + attention) or "scalar" (the
-                CNN-LSTM baseline's critic; num_heads/mu_input unused).
-            num_heads: N_b >= 1 (the paper: 2-5 for ProcGen).
-            mu_input: what the hypotheses mu_i read: "lstm" (default; the
+            dve_value_head: "dve" (N_b hypotheses + attention) or "scalar" (the
+                CNN-LSTM baseline's critic; dve_num_heads/dve_mu_input unused).
+            dve_num_heads: N_b >= 1 (the paper: 2-5 for ProcGen).
+            dve_mu_input: what the hypotheses mu_i read: "lstm" (default; the
                 critic keeps the baseline's input) or "cnn" (current frame only).
-            k1, k2: weights of the confusion and contribution terms of L_CC.
-            cc_schedule: "off", "always", "after" or "plateau" (see
-                ``dve_rllib.algorithms.cc_schedule``).
-            cc_after_env_steps: for "after": env steps (all env runners
+            dve_k1: weight of the confusion term of L_CC.
+            dve_k2: weight of the contribution term of L_CC.
+            dve_cc_schedule: when L_CC is on: "off", "always", "after" or
+                "plateau" (see ``dve_rllib.algorithms.cc_schedule``).
+            dve_cc_after_env_steps: for "after": env steps (all env runners
                 together) of DVE pre-training before L_CC switches on.
-            plateau_*: the plateau rule's window (env steps), relative growth
-                threshold, patience (iterations) and earliest env step.
+            dve_plateau_window_env_steps: for "plateau": the window (env steps)
+                over which the growth of the mean episode length is measured.
+            dve_plateau_min_growth: for "plateau": the relative growth at or
+                below which an iteration counts as flat.
+            dve_plateau_patience: for "plateau": flat iterations in a row that
+                switch L_CC on.
+            dve_plateau_min_env_steps: for "plateau": the earliest env step of
+                the switch.
+            **deprecated_arguments: the names before 0.1.0 (``num_heads``,
+                ``k1``, ``cc_schedule``, ...: the same without ``dve_``), with a
+                DeprecationWarning.
         """
-        options = dict(locals())
-        options.pop("self")
-        set_provided(self, options, prefix="dve_")
+        if deprecated_arguments:
+            self.dve(**renamed_arguments(deprecated_arguments, OLD_DVE_ARGUMENTS, ".dve"))
+        if dve_value_head is not NotProvided:
+            self.dve_value_head = dve_value_head
+        if dve_num_heads is not NotProvided:
+            self.dve_num_heads = dve_num_heads
+        if dve_mu_input is not NotProvided:
+            self.dve_mu_input = dve_mu_input
+        if dve_k1 is not NotProvided:
+            self.dve_k1 = dve_k1
+        if dve_k2 is not NotProvided:
+            self.dve_k2 = dve_k2
+        if dve_cc_schedule is not NotProvided:
+            self.dve_cc_schedule = dve_cc_schedule
+        if dve_cc_after_env_steps is not NotProvided:
+            self.dve_cc_after_env_steps = dve_cc_after_env_steps
+        if dve_plateau_window_env_steps is not NotProvided:
+            self.dve_plateau_window_env_steps = dve_plateau_window_env_steps
+        if dve_plateau_min_growth is not NotProvided:
+            self.dve_plateau_min_growth = dve_plateau_min_growth
+        if dve_plateau_patience is not NotProvided:
+            self.dve_plateau_patience = dve_plateau_patience
+        if dve_plateau_min_env_steps is not NotProvided:
+            self.dve_plateau_min_env_steps = dve_plateau_min_env_steps
         return self
 
     def validate(self) -> None:
@@ -121,17 +147,7 @@ class DVEConfigMixin:
             self._plateau_rule().check()
         except ValueError as err:
             raise ValueError(f"dve_plateau_*: {err}") from None
-        self.check_owned_model_keys(_DVE_MODEL_KEYS, "the DVE options")
-
-    def check_owned_model_keys(self, owned: dict[str, tuple[str, str]], owner: str) -> None:
-        """Raises ValueError if the user's model_config sets a key that ``owner`` sets."""
-        user_model_config = self._model_config if isinstance(self._model_config, dict) else {}
-        for key, (setter, config_key) in owned.items():
-            if key in user_model_config:
-                raise ValueError(
-                    f"model_config[{key!r}] is set by {owner}; use "
-                    f"{setter} or the config key {config_key!r} instead"
-                )
+        check_owned_model_keys(self, self.dve_model_config(), setter=".dve")
 
     def make_cc_schedule(self) -> CCSchedule:
         return CCSchedule(
@@ -153,21 +169,15 @@ class DVEConfigMixin:
 
         return RLModuleSpec(module_class=ActorCriticRLModule)
 
-    @property
-    def _model_config_auto_includes(self) -> dict[str, Any]:
-        return super()._model_config_auto_includes | {
-            "value_head": self.dve_value_head,
-            "num_value_heads": self.dve_num_heads,
-            "mu_input": self.dve_mu_input,
+    def dve_model_config(self) -> dict[str, Any]:
+        """The DVE options the RLModule reads (model_config key = option name)."""
+        return {
+            "dve_value_head": self.dve_value_head,
+            "dve_num_heads": self.dve_num_heads,
+            "dve_mu_input": self.dve_mu_input,
         }
 
-
-def set_provided(config: Any, options: dict[str, Any], prefix: str = "") -> None:
-    """Sets ``prefix + name`` for each option that is not RLlib's ``NotProvided``."""
-    for name, value in options.items():
-        if value is not NotProvided:
-            setattr(config, prefix + name, value)
-
-
-def is_finite_number(value: Any) -> bool:
-    return is_number(value) and math.isfinite(value)
+    # RLlib's hook for config settings that reach the RLModule (rllib_private.py).
+    @property
+    def _model_config_auto_includes(self) -> dict[str, Any]:
+        return super()._model_config_auto_includes | self.dve_model_config()

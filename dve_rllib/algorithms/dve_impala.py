@@ -30,7 +30,7 @@ class DVEIMPALAConfig(DVEConfigMixin, IMPALAConfig):
 
     @override(IMPALAConfig)
     def get_default_learner_class(self):
-        from dve_rllib.algorithms.learner import DVEIMPALATorchLearner
+        from dve_rllib.algorithms.dve_learners import DVEIMPALATorchLearner
 
         return DVEIMPALATorchLearner
 

@@ -21,6 +21,8 @@ import numpy as np
 from ray.rllib.core.columns import Columns
 from ray.rllib.policy.sample_batch import MultiAgentBatch
 
+from dve_rllib.rllib_private import slices_by_sequence
+
 
 def split_bounds(length: int, parts: int) -> list[tuple[int, int]]:
     """[start, stop) of ``parts`` contiguous pieces of ``range(length)``, sizes equal +- 1.
@@ -68,6 +70,6 @@ class Ppo2MinibatchIterator:
 
 
 def _rows(module_batch) -> int:
-    if getattr(module_batch, "_slice_seq_lens_in_B", False):
+    if slices_by_sequence(module_batch):
         return len(module_batch[Columns.SEQ_LENS])
     return len(module_batch)

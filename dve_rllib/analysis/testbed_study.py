@@ -106,10 +106,10 @@ def study_dve_options(variant: str, num_heads: int) -> dict[str, Any]:
     """The ``.dve(...)`` options of a variant (``dve_rllib.variants``) in the study.
 
     N_b = ``num_heads`` (the study uses the number of scenes), and Sparse DVE
-    applies L_CC from the start (``cc_schedule="always"``): the testbed has
+    applies L_CC from the start (``dve_cc_schedule="always"``): the testbed has
     no pre-training phase.
     """
-    return dve_options(variant, num_heads=num_heads, cc_schedule={"cc_schedule": "always"})
+    return dve_options(variant, dve_num_heads=num_heads, schedule={"dve_cc_schedule": "always"})
 
 
 def study_config(

@@ -3,14 +3,23 @@
 The commands of ``dve_rllib.analysis.true_values``, ``.value_clusters``,
 ``.decomposition`` and ``.navigation_eval`` (SAVN's model selection). Each
 writes its files (PNG, JSON, Markdown) into ``--out DIR``.
+
+Each command is one row of :data:`ANALYSES`: its name, help and description,
+its flags (parent parsers and its own arguments), the analysis function it
+calls and how the parsed flags become that function's arguments. One runner,
+:func:`run_analysis`, calls any of them.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-from collections.abc import Callable, Iterator
+import dataclasses
+import functools
+import importlib
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 from dve_rllib.analysis.mixtures import COVARIANCE_TYPES, DEFAULT_N_INIT  # numpy only
 from dve_rllib.cli import common
@@ -85,23 +94,57 @@ examples:
 """
 
 
-def add_parser(commands: argparse._SubParsersAction) -> None:
-    """Adds ``rllib analyze`` and its four commands."""
-    analyze = commands.add_parser(
-        "analyze",
-        help="the paper's analyses: true per-level values, value clusters, AIC choice of N_b, "
-        "decomposition, navigation model selection",
-        description="The paper's analyses of a trained agent. Each command writes its PNG, "
-        "JSON and Markdown files into --out DIR.",
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    analyses = analyze.add_subparsers(dest="analysis", metavar="ANALYSIS", required=True)
-    _add_true_values(analyses)
-    _add_clusters(analyses)
-    _add_aic(analyses)
-    _add_decompose(analyses)
-    _add_navigation_select(analyses)
+#: An argument of a command: ``parser.add_argument(*flags, **options)``.
+Argument = tuple[tuple[str, ...], dict[str, Any]]
+
+
+def arg(*flags: str, **options: Any) -> Argument:
+    """One argument, as ``add_argument`` takes it."""
+    return flags, options
+
+
+@dataclasses.dataclass(frozen=True)
+class OneOf:
+    """Arguments of which at most one may be given (a mutually exclusive group)."""
+
+    arguments: tuple[Argument, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    """One ``rllib analyze`` command.
+
+    `function` ("module:name", imported when the command runs) is called as
+    ``function(*positional, **keywords, **extra)``: `positional` and the
+    values of `keywords` name attributes of the parsed arguments (a callable
+    value computes the argument from them), `extra` are the runner's
+    helpers (``log``: a line printer; ``progress``: see `progress`). It
+    returns ``(report, written paths)``; `show` prints what the command says
+    about the report before the written paths are listed.
+    """
+
+    name: str
+    help: str
+    description: str
+    parents: Callable[[], list[argparse.ArgumentParser]]  # built anew: argparse copies them
+    arguments: tuple[Argument | OneOf, ...]
+    function: str
+    positional: tuple[str, ...]
+    keywords: Mapping[str, str | Callable[[argparse.Namespace], Any]]
+    log: bool = False
+    #: The progress reporter passed as ``progress=``, if any: a context
+    #: manager built from the parsed arguments that yields the callback.
+    progress: Callable[[argparse.Namespace], contextlib.AbstractContextManager] | None = None
+    show: Callable[[Any, argparse.Namespace], None] | None = None
+
+
+def same(*names: str) -> dict[str, str]:
+    """Keyword arguments that take the parsed argument of the same name."""
+    return {name: name for name in names}
+
+
+def _explore(args: argparse.Namespace) -> bool:
+    return not args.deterministic
 
 
 def _dveppo_checkpoint(more: str = "") -> argparse.ArgumentParser:
@@ -139,331 +182,18 @@ def _mixtures(largest: str) -> argparse.ArgumentParser:
     return parent
 
 
-def _subparser(
-    analyses: argparse._SubParsersAction,
-    name: str,
-    help: str,
-    description: str,
-    parents: list[argparse.ArgumentParser],
-) -> argparse.ArgumentParser:
-    return analyses.add_parser(
-        name,
-        help=help,
-        description=description,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        parents=parents,
-    )
-
-
-def _add_true_values(analyses: argparse._SubParsersAction) -> None:
-    parser = _subparser(
-        analyses,
-        "true-values",
-        "true per-level value functions V(s_j, M_i) from per-level fine-tuned critic heads",
-        TRUE_VALUES_DESCRIPTION,
-        [
-            _dveppo_checkpoint(),
-            common.num_envs_parent(),
-            common.seed_parent("seed of the level choice, the actions, the states"),
-            common.out_dir_parent(),
-        ],
-    )
-    positive = common.positive_int
-    parser.add_argument(
-        "--levels",
-        type=positive,
-        default=50,
-        metavar="K",
-        help="training levels K (paper Fig. 1: 50)",
-    )
-    parser.add_argument(
-        "--states", type=positive, default=1000, metavar="J", help="states J (paper: 1000)"
-    )
-    parser.add_argument(
-        "--episodes-per-level",
-        type=positive,
-        default=4,
-        metavar="E",
-        help="episodes played per level (default %(default)s)",
-    )
-    parser.add_argument(
-        "--steps",
-        type=positive,
-        default=500,
-        metavar="S",
-        help="Adam steps per level's head (default %(default)s)",
-    )
-    parser.add_argument(
-        "--lr",
-        type=common.positive_float,
-        default=1e-3,
-        help="Adam learning rate (default %(default)s)",
-    )
-    parser.set_defaults(func=run_true_values)
-
-
-def run_true_values(args: argparse.Namespace) -> int:
-    """``rllib analyze true-values``: writes true_values.npz, .json and .png."""
-    from dve_rllib.analysis.true_values import estimate_true_values
-
-    _, written = estimate_true_values(
-        args.checkpoint,
-        args.out,
-        levels=args.levels,
-        states=args.states,
-        episodes_per_level=args.episodes_per_level,
-        steps=args.steps,
-        lr=args.lr,
-        num_envs=args.num_envs,
-        seed=args.seed,
-        log=_say,
-    )
-    return _written(written)
-
-
-def _add_clusters(analyses: argparse._SubParsersAction) -> None:
-    parser = _subparser(
-        analyses,
-        "clusters",
-        "clustering hypothesis (Fig. 1): V(s, M_i) over levels with a GMM vs the critic's "
-        "V_hat on similar states",
-        CLUSTERS_DESCRIPTION,
-        [
-            _true_values_file(),
-            _mixtures("largest GMM tried"),
-            common.seed_parent("seed of the state choice and the GMMs"),
-            common.out_dir_parent(),
-        ],
-    )
-    which = parser.add_mutually_exclusive_group()
-    which.add_argument(
-        "--state",
-        type=common.non_negative_int,
-        action="append",
-        metavar="J",
-        help="state index j (repeatable)",
-    )
-    which.add_argument(
-        "--states",
-        type=common.positive_int,
-        default=4,
-        metavar="N",
-        help="N states drawn at random (default %(default)s)",
-    )
-    parser.add_argument(
-        "--neighbours",
-        type=common.positive_int,
-        default=200,
-        metavar="K",
-        help="similar states k (paper: 200)",
-    )
-    parser.add_argument(
-        "--min-distance",
-        type=float,
-        default=0.0,
-        metavar="D",
-        help="duplicate filter on ||phi(s_j) - phi(s)|| (default %(default)s)",
-    )
-    parser.set_defaults(func=run_clusters)
-
-
-def run_clusters(args: argparse.Namespace) -> int:
-    """``rllib analyze clusters``: writes clusters.png and clusters.json."""
-    from dve_rllib.analysis.value_clusters import value_clusters
-
-    _, written = value_clusters(
-        args.true_values,
-        args.out,
-        state=args.state,
-        states=args.states,
-        neighbours=args.neighbours,
-        min_distance=args.min_distance,
-        max_components=args.max_components,
-        n_init=args.n_init,
-        seed=args.seed,
-    )
-    return _written(written)
-
-
-def _add_aic(analyses: argparse._SubParsersAction) -> None:
-    parser = _subparser(
-        analyses,
-        "aic",
-        "choice of N_b: AIC/N of GMMs with 1..max components on the [levels x states] values",
-        AIC_DESCRIPTION,
-        [
-            _true_values_file(),
-            _mixtures("largest C (paper: 10)"),
-            common.seed_parent("seed of the GMMs"),
-            common.out_dir_parent(),
-        ],
-    )
-    parser.add_argument(
-        "--covariance",
-        choices=COVARIANCE_TYPES,
-        default="diag",
-        help="GMM covariance (default %(default)s)",
-    )
-    parser.set_defaults(func=run_aic)
-
-
-def run_aic(args: argparse.Namespace) -> int:
-    """``rllib analyze aic``: prints N_b, writes aic.png and aic.json."""
-    from dve_rllib.analysis.value_clusters import aic_choice
-
-    with _progress_bar(args.max_components, "fitting GMMs", "C") as progress:
-        report, written = aic_choice(
-            args.true_values,
-            args.out,
-            max_components=args.max_components,
-            covariance=args.covariance,
-            n_init=args.n_init,
-            seed=args.seed,
-            progress=progress,
-        )
-    print(
-        f"N_b = argmin AIC = {report['num_heads']} "
-        f"(C = 1..{args.max_components}, {report['levels']} levels)"
-    )
-    return _written(written)
-
-
-def _add_decompose(analyses: argparse._SubParsersAction) -> None:
-    parser = _subparser(
-        analyses,
-        "decompose",
-        "state-space decomposition of a Sparse DVE agent: steps per head, t-SNE, frames per head",
-        DECOMPOSE_DESCRIPTION,
-        [
-            _dveppo_checkpoint(" (N_b >= 2)"),
-            common.episodes_parent(20),
-            common.level_set_parent(
-                "train", "the agent's training levels (default) or the disjoint unseen test levels"
-            ),
-            common.deterministic_parent(),
-            common.num_envs_parent(),
-            common.seed_parent("seed of the levels, actions and subsamples"),
-            common.out_dir_parent(),
-        ],
-    )
-    parser.add_argument(
-        "--tsne-points",
-        type=common.positive_int,
-        default=3000,
-        metavar="N",
-        help="steps in the t-SNE (default %(default)s)",
-    )
-    parser.add_argument(
-        "--grid",
-        type=common.positive_int,
-        default=8,
-        metavar="N",
-        help="frames per side of each head's grid (default %(default)s)",
-    )
-    parser.set_defaults(func=run_decompose)
-
-
-def run_decompose(args: argparse.Namespace) -> int:
-    """``rllib analyze decompose``: prints the head shares, writes the JSON, t-SNE and grids."""
-    from dve_rllib.analysis.decomposition import decompose
-
-    with _progress_bar(args.episodes, "playing", "episode") as progress:
-        report, written = decompose(
-            args.checkpoint,
-            args.out,
-            episodes=args.episodes,
-            levels=args.levels,
-            explore=not args.deterministic,
-            num_envs=args.num_envs,
-            tsne_points=args.tsne_points,
-            grid=args.grid,
-            seed=args.seed,
-            progress=lambda done, total: progress(done),
-            log=_say,
-        )
-    shares = ", ".join(f"head {i} {share:.1%}" for i, share in enumerate(report["share_per_head"]))
-    print(f"{report['steps']} steps: {shares}; mean confusion {report['mean_confusion']:.3f}")
-    return _written(written)
-
-
-def _add_navigation_select(analyses: argparse._SubParsersAction) -> None:
-    parser = _subparser(
-        analyses,
-        "navigation-select",
-        "navigation (SAVN's full_eval): every checkpoint on val, the best on test; the paper's "
-        "navigation table",
-        NAVIGATION_SELECT_DESCRIPTION,
-        [
-            common.deterministic_parent(),
-            common.num_envs_parent(4, "envs played in one batch (default %(default)s)"),
-            common.seed_parent("seed of the episodes and the sampled actions"),
-            common.out_dir_parent(),
-        ],
-    )
-    parser.add_argument(
-        "trials",
-        type=Path,
-        nargs="+",
-        metavar="TRIAL_DIR",
-        help="a trial directory with checkpoint_NNNNNN directories, or an experiment "
-        "directory (each of its trials); one table row each",
-    )
-    parser.add_argument(
-        "--episodes",
-        type=common.positive_int,
-        metavar="N",
-        help="episodes per evaluation (default: 250 per room type, SAVN's)",
-    )
-    parser.add_argument(
-        "--label",
-        action="append",
-        metavar="TEXT",
-        help="the table label of each trial, in order (repeat once per trial; default: "
-        "from the variant, e.g. A3C, Dynamic A3C (Sparse DVE))",
-    )
-    parser.set_defaults(func=run_navigation_select)
-
-
-def run_navigation_select(args: argparse.Namespace) -> int:
-    """``rllib analyze navigation-select``: prints the table, writes the JSON and Markdown."""
-    from dve_rllib.analysis.navigation_eval import select_and_test
-
-    def progress(done: int, total: int) -> None:
-        step = max(1, total // 10)
-        if done == total or done % step == 0:
-            print(f"    episodes {done}/{total}", flush=True)
-
-    report, written = select_and_test(
-        args.trials,
-        args.out,
-        episodes=args.episodes,
-        explore=not args.deterministic,
-        num_envs=args.num_envs,
-        seed=args.seed,
-        labels=args.label,
-        log=_say,
-        progress=progress,
-    )
-    for trial in report["trials"]:
-        test = trial["test"]
-        print(
-            f"{trial['label']}: {trial['chosen']} on test: SPL {100 * test['spl']:.1f} %, "
-            f"success {100 * test['success']:.1f} %, total reward {test['total_reward']:.3f}"
-        )
-    return _written(written)
-
-
 @contextlib.contextmanager
-def _progress_bar(total: int, desc: str, unit: str) -> Iterator[Callable[[int], None]]:
+def _progress_bar(total: int, desc: str, unit: str) -> Iterator[Callable[..., None]]:
     """A tqdm bar, shown from the first step on (not for input refused before any work).
 
-    Yields ``progress(done)``: ``done`` steps of ``total`` are done.
+    Yields ``progress(done, total=None)``: ``done`` steps of ``total`` are done
+    (the analyses that report their total pass it; the bar's is fixed).
     """
     from tqdm import tqdm
 
     bar = None
 
-    def progress(done: int) -> None:
+    def progress(done: int, _total: int | None = None) -> None:
         nonlocal bar
         if bar is None:
             bar = tqdm(total=total, desc=desc, unit=unit)
@@ -474,6 +204,309 @@ def _progress_bar(total: int, desc: str, unit: str) -> Iterator[Callable[[int], 
     finally:
         if bar is not None:
             bar.close()
+
+
+def _episode_lines(args: argparse.Namespace) -> contextlib.AbstractContextManager:
+    """``progress(done, total)`` printing 'episodes done/total' every tenth of the way."""
+
+    def progress(done: int, total: int) -> None:
+        step = max(1, total // 10)
+        if done == total or done % step == 0:
+            print(f"    episodes {done}/{total}", flush=True)
+
+    return contextlib.nullcontext(progress)
+
+
+def _show_aic(report: dict, args: argparse.Namespace) -> None:
+    print(
+        f"N_b = argmin AIC = {report['num_heads']} "
+        f"(C = 1..{args.max_components}, {report['levels']} levels)"
+    )
+
+
+def _show_decomposition(report: dict, args: argparse.Namespace) -> None:
+    shares = ", ".join(f"head {i} {share:.1%}" for i, share in enumerate(report["share_per_head"]))
+    print(f"{report['steps']} steps: {shares}; mean confusion {report['mean_confusion']:.3f}")
+
+
+def _show_navigation_table(report: dict, args: argparse.Namespace) -> None:
+    for trial in report["trials"]:
+        test = trial["test"]
+        print(
+            f"{trial['label']}: {trial['chosen']} on test: SPL {100 * test['spl']:.1f} %, "
+            f"success {100 * test['success']:.1f} %, total reward {test['total_reward']:.3f}"
+        )
+
+
+ANALYSES: tuple[Analysis, ...] = (
+    Analysis(
+        name="true-values",
+        help="true per-level value functions V(s_j, M_i) from per-level fine-tuned critic heads",
+        description=TRUE_VALUES_DESCRIPTION,
+        parents=lambda: [
+            _dveppo_checkpoint(),
+            common.num_envs_parent(),
+            common.seed_parent("seed of the level choice, the actions, the states"),
+            common.out_dir_parent(),
+        ],
+        arguments=(
+            arg(
+                "--levels",
+                type=common.positive_int,
+                default=50,
+                metavar="K",
+                help="training levels K (paper Fig. 1: 50)",
+            ),
+            arg(
+                "--states",
+                type=common.positive_int,
+                default=1000,
+                metavar="J",
+                help="states J (paper: 1000)",
+            ),
+            arg(
+                "--episodes-per-level",
+                type=common.positive_int,
+                default=4,
+                metavar="E",
+                help="episodes played per level (default %(default)s)",
+            ),
+            arg(
+                "--steps",
+                type=common.positive_int,
+                default=500,
+                metavar="S",
+                help="Adam steps per level's head (default %(default)s)",
+            ),
+            arg(
+                "--lr",
+                type=common.positive_float,
+                default=1e-3,
+                help="Adam learning rate (default %(default)s)",
+            ),
+        ),
+        function="dve_rllib.analysis.true_values:estimate_true_values",
+        positional=("checkpoint", "out"),
+        keywords=same("levels", "states", "episodes_per_level", "steps", "lr", "num_envs", "seed"),
+        log=True,
+    ),
+    Analysis(
+        name="clusters",
+        help="clustering hypothesis (Fig. 1): V(s, M_i) over levels with a GMM vs the critic's "
+        "V_hat on similar states",
+        description=CLUSTERS_DESCRIPTION,
+        parents=lambda: [
+            _true_values_file(),
+            _mixtures("largest GMM tried"),
+            common.seed_parent("seed of the state choice and the GMMs"),
+            common.out_dir_parent(),
+        ],
+        arguments=(
+            OneOf(
+                (
+                    arg(
+                        "--state",
+                        type=common.non_negative_int,
+                        action="append",
+                        metavar="J",
+                        help="state index j (repeatable)",
+                    ),
+                    arg(
+                        "--states",
+                        type=common.positive_int,
+                        default=4,
+                        metavar="N",
+                        help="N states drawn at random (default %(default)s)",
+                    ),
+                )
+            ),
+            arg(
+                "--neighbours",
+                type=common.positive_int,
+                default=200,
+                metavar="K",
+                help="similar states k (paper: 200)",
+            ),
+            arg(
+                "--min-distance",
+                type=float,
+                default=0.0,
+                metavar="D",
+                help="duplicate filter on ||phi(s_j) - phi(s)|| (default %(default)s)",
+            ),
+        ),
+        function="dve_rllib.analysis.value_clusters:value_clusters",
+        positional=("true_values", "out"),
+        keywords=same(
+            "state", "states", "neighbours", "min_distance", "max_components", "n_init", "seed"
+        ),
+    ),
+    Analysis(
+        name="aic",
+        help="choice of N_b: AIC/N of GMMs with 1..max components on the [levels x states] values",
+        description=AIC_DESCRIPTION,
+        parents=lambda: [
+            _true_values_file(),
+            _mixtures("largest C (paper: 10)"),
+            common.seed_parent("seed of the GMMs"),
+            common.out_dir_parent(),
+        ],
+        arguments=(
+            arg(
+                "--covariance",
+                choices=COVARIANCE_TYPES,
+                default="diag",
+                help="GMM covariance (default %(default)s)",
+            ),
+        ),
+        function="dve_rllib.analysis.value_clusters:aic_choice",
+        positional=("true_values", "out"),
+        keywords=same("max_components", "covariance", "n_init", "seed"),
+        progress=lambda args: _progress_bar(args.max_components, "fitting GMMs", "C"),
+        show=_show_aic,
+    ),
+    Analysis(
+        name="decompose",
+        help="state-space decomposition of a Sparse DVE agent: steps per head, t-SNE, frames per "
+        "head",
+        description=DECOMPOSE_DESCRIPTION,
+        parents=lambda: [
+            _dveppo_checkpoint(" (N_b >= 2)"),
+            common.episodes_parent(20),
+            common.level_set_parent(
+                "train", "the agent's training levels (default) or the disjoint unseen test levels"
+            ),
+            common.deterministic_parent(),
+            common.num_envs_parent(),
+            common.seed_parent("seed of the levels, actions and subsamples"),
+            common.out_dir_parent(),
+        ],
+        arguments=(
+            arg(
+                "--tsne-points",
+                type=common.positive_int,
+                default=3000,
+                metavar="N",
+                help="steps in the t-SNE (default %(default)s)",
+            ),
+            arg(
+                "--grid",
+                type=common.positive_int,
+                default=8,
+                metavar="N",
+                help="frames per side of each head's grid (default %(default)s)",
+            ),
+        ),
+        function="dve_rllib.analysis.decomposition:decompose",
+        positional=("checkpoint", "out"),
+        keywords={
+            **same("episodes", "levels"),
+            "explore": _explore,
+            **same("num_envs", "tsne_points", "grid", "seed"),
+        },
+        log=True,
+        progress=lambda args: _progress_bar(args.episodes, "playing", "episode"),
+        show=_show_decomposition,
+    ),
+    Analysis(
+        name="navigation-select",
+        help="navigation (SAVN's full_eval): every checkpoint on val, the best on test; the "
+        "paper's navigation table",
+        description=NAVIGATION_SELECT_DESCRIPTION,
+        parents=lambda: [
+            common.deterministic_parent(),
+            common.num_envs_parent(4, "envs played in one batch (default %(default)s)"),
+            common.seed_parent("seed of the episodes and the sampled actions"),
+            common.out_dir_parent(),
+        ],
+        arguments=(
+            arg(
+                "trials",
+                type=Path,
+                nargs="+",
+                metavar="TRIAL_DIR",
+                help="a trial directory with checkpoint_NNNNNN directories, or an experiment "
+                "directory (each of its trials); one table row each",
+            ),
+            arg(
+                "--episodes",
+                type=common.positive_int,
+                metavar="N",
+                help="episodes per evaluation (default: 250 per room type, SAVN's)",
+            ),
+            arg(
+                "--label",
+                action="append",
+                metavar="TEXT",
+                help="the table label of each trial, in order (repeat once per trial; default: "
+                "from the variant, e.g. A3C, Dynamic A3C (Sparse DVE))",
+            ),
+        ),
+        function="dve_rllib.analysis.navigation_eval:select_and_test",
+        positional=("trials", "out"),
+        keywords={
+            "episodes": "episodes",
+            "explore": _explore,
+            **same("num_envs", "seed"),
+            "labels": "label",
+        },
+        log=True,
+        progress=_episode_lines,
+        show=_show_navigation_table,
+    ),
+)
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``rllib analyze`` and one command per row of `ANALYSES`."""
+    analyze = commands.add_parser(
+        "analyze",
+        help="the paper's analyses: true per-level values, value clusters, AIC choice of N_b, "
+        "decomposition, navigation model selection",
+        description="The paper's analyses of a trained agent. Each command writes its PNG, "
+        "JSON and Markdown files into --out DIR.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    analyses = analyze.add_subparsers(dest="analysis", metavar="ANALYSIS", required=True)
+    for analysis in ANALYSES:
+        parser = analyses.add_parser(
+            analysis.name,
+            help=analysis.help,
+            description=analysis.description,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            parents=analysis.parents(),
+        )
+        for argument in analysis.arguments:
+            if isinstance(argument, OneOf):
+                group = parser.add_mutually_exclusive_group()
+                for flags, options in argument.arguments:
+                    group.add_argument(*flags, **options)
+            else:
+                flags, options = argument
+                parser.add_argument(*flags, **options)
+        parser.set_defaults(func=functools.partial(run_analysis, analysis))
+
+
+def run_analysis(analysis: Analysis, args: argparse.Namespace) -> int:
+    """Runs one ``rllib analyze`` command: calls its function, prints what it wrote."""
+    module, _, name = analysis.function.partition(":")
+    function = getattr(importlib.import_module(module), name)
+    positional = [getattr(args, attribute) for attribute in analysis.positional]
+    keywords = {
+        key: value(args) if callable(value) else getattr(args, value)
+        for key, value in analysis.keywords.items()
+    }
+    if analysis.log:
+        keywords["log"] = _say
+    progress = analysis.progress(args) if analysis.progress else contextlib.nullcontext()
+    with progress as callback:
+        if callback is not None:
+            keywords["progress"] = callback
+        report, written = function(*positional, **keywords)
+    if analysis.show is not None:
+        analysis.show(report, args)
+    return _written(written)
 
 
 def _say(line: str) -> None:

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
 from dve_rllib.analysis.errors import AnalysisError
-from dve_rllib.cli.experiment import ExperimentError
+from dve_rllib.experiments import ExperimentError
+from dve_rllib.experiments.output import print_error as print_error  # the library's lines
+from dve_rllib.experiments.output import print_warning as print_warning
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -25,16 +26,6 @@ class UsageError(Exception):
 
 #: Errors that mean bad input (a path, key or value named in the message): exit status 2.
 USAGE_ERRORS: tuple[type[Exception], ...] = (UsageError, AnalysisError, ExperimentError)
-
-
-def print_error(err: BaseException | str) -> None:
-    """One ``rllib: error: ...`` line on stderr."""
-    print(f"rllib: error: {err}", file=sys.stderr)
-
-
-def print_warning(message: Warning | str) -> None:
-    """One ``rllib: warning: ...`` line on stderr."""
-    print(f"rllib: warning: {message}", file=sys.stderr)
 
 
 def ray_parent() -> argparse.ArgumentParser:

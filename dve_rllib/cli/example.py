@@ -1,9 +1,11 @@
-"""``rllib example list|get|run``: the tuned experiment files shipped with dve_rllib.
+"""``rllib example list|get|run|generate``: the tuned experiment files shipped with dve_rllib.
 
 ``list`` names them with the title of each (its first comment line),
 ``get NAME`` prints one (or writes it with ``--out``, to edit and run with
 ``rllib train file``), ``run NAME`` trains it as ``rllib train file`` would,
-taking the same options.
+taking the same options. ``generate`` rewrites them from their one table of
+settings (``dve_rllib/tuned_examples/generate.py``), for maintainers;
+``generate --check`` only reports stale files (exit 1).
 """
 
 from __future__ import annotations
@@ -12,14 +14,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from dve_rllib.cli import experiment, train
-from dve_rllib.cli.common import EXIT_OK, UsageError
+from dve_rllib.cli import train
+from dve_rllib.cli.common import EXIT_FAILED, EXIT_OK, UsageError
+from dve_rllib.experiments import files as experiment  # load_yaml
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     example = commands.add_parser(
         "example",
-        help="list, print or run the tuned examples: rllib example list|get|run",
+        help="list, print, run or regenerate the tuned examples: rllib example list|get|run",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -43,6 +46,15 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     run.add_argument("name", metavar="NAME", help="an example name, e.g. coinrun_short")
     run.set_defaults(func=run_example)
+    generate = actions.add_parser(
+        "generate",
+        help="rewrite the example files from their table of settings (maintainers)",
+        description="Rewrite the tuned example YAMLs from dve_rllib/tuned_examples/generate.py.",
+    )
+    generate.add_argument(
+        "--check", action="store_true", help="only check that the files are current (exit 1 if not)"
+    )
+    generate.set_defaults(func=generate_examples)
 
 
 def example_title(path: Path) -> str:
@@ -86,6 +98,23 @@ def get_example(args: argparse.Namespace) -> int:
 def run_example(args: argparse.Namespace) -> int:
     path = _example_path(args.name)
     return train.train_experiments(experiment.load_yaml(path), str(path), args)
+
+
+def generate_examples(args: argparse.Namespace) -> int:
+    from dve_rllib.tuned_examples import generate
+
+    if args.check:
+        stale = generate.stale_files()
+        if stale:
+            print(
+                f"stale tuned examples (run rllib example generate): {', '.join(stale)}",
+                file=sys.stderr,
+            )
+            return EXIT_FAILED
+        return EXIT_OK
+    changed = generate.write_files()
+    print(f"wrote {len(generate.all_files())} examples ({len(changed)} changed)", file=sys.stderr)
+    return EXIT_OK
 
 
 def _example_path(name: str) -> Path:

@@ -18,6 +18,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("evaluate", "dve_rllib.cli.evaluate"),
     ("results", "dve_rllib.cli.results"),
     ("analyze", "dve_rllib.cli.analyze"),
+    ("navigation", "dve_rllib.cli.navigation"),
 )
 
 

@@ -1,12 +1,13 @@
 """``rllib train``: run classic RLlib experiment YAML files (or one algorithm on one env) with Tune.
 
-Everything that can be checked is checked before Ray starts
-(:mod:`dve_rllib.cli.experiment`): bad input exits with status 2 and one
-message, and neither starts Ray nor creates a directory. A trial failure
-(say, an env that rejects its env_config) exits with status 1 and shows the
-root cause. At the end each experiment's trials are summed up: the final
-training and evaluation episode returns, lengths and navigation efficiency,
-where the logs and the checkpoint are, and the commands to run next.
+The parser, its usage text and the flags; the work is
+:mod:`dve_rllib.experiments`. Everything that can be checked is checked
+before Ray starts: bad input exits with status 2 and one message, and
+neither starts Ray nor creates a directory. A trial failure (say, an env
+that rejects its env_config) exits with status 1 and shows the root cause.
+At the end each experiment's trials are summed up: the final training and
+evaluation episode returns, lengths and navigation efficiency, where the
+logs and the checkpoint are, and the commands to run next.
 
 Ray and Tune are imported inside the functions that need them, so building
 the parser imports neither.
@@ -15,19 +16,13 @@ the parser imports neither.
 from __future__ import annotations
 
 import argparse
-import difflib
 import io
-import json
-import logging
-import math
-import numbers
 import os
-import re
 import sys
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from dve_rllib.cli import common, experiment
+from dve_rllib import experiments
+from dve_rllib.cli import common
 from dve_rllib.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
@@ -37,38 +32,12 @@ from dve_rllib.cli.common import (
     print_error,
     print_warning,
 )
-from dve_rllib.cli.experiment import PreparedExperiment
-
-if TYPE_CHECKING:
-    from ray.tune import Callback, Result, ResultGrid
-
-#: Seconds between progress tables; Tune's default of 5 s floods long runs.
-PROGRESS_INTERVAL_S = 30
-
-#: Up to this many trials the summary shows each; beyond, the best one.
-SUMMARY_MAX_TRIALS = 4
+from dve_rllib.experiments import output, report, runner
+from dve_rllib.experiments.files import load_yaml, parse_json_option
 
 #: The source named in messages about an experiment given by --algo/--env.
 COMMAND_LINE = "command line"
 
-#: Log records that tell a user of `rllib train` nothing they can act on:
-#: (logger, start of the message). They come from the trial and env-runner
-#: processes, so a worker setup hook installs the same filters there.
-QUIET_LOGS = (
-    # A new local instance turns token auth on, Ray's default; this one only
-    # listens on 127.0.0.1 and goes away with the command.
-    (
-        "ray._private.authentication.authentication_token_setup",
-        "Token authentication is enabled for this Ray cluster",
-    ),
-    # DVEPPO runs on the new API stack only; RLlib announces it per algorithm.
-    ("ray.rllib.algorithms.algorithm_config", "You are running "),
-    # RLlib's own RLModule.__init__ still builds the deprecated RLModuleConfig.
-    ("ray._common.deprecation", "DeprecationWarning: `RLModule(config="),
-    # Advice for Tune's Python API (reuse_actors), which the CLI does not expose.
-    ("ray.tune.trainable.trainable", "Trainable.setup took"),
-    ("ray.tune.utils.util", "Install gputil"),
-)
 
 _USAGE = """\
 rllib train [file] PATH [options]
@@ -244,7 +213,7 @@ def experiments_of(args: argparse.Namespace) -> tuple[Any, str]:
                 "--algo/--env train without a file; to change the env of a file's "
                 'experiments use --config \'{"env": "NAME"}\''
             )
-        return experiment.load_yaml(path), path
+        return load_yaml(path), path
     if not (args.algo and args.env):
         missing = "--env" if args.algo else "--algo" if args.env else "an experiment file"
         raise UsageError(
@@ -289,21 +258,21 @@ def train_experiments(data: Any, source: str, args: argparse.Namespace) -> int:
         will_have = {"CPU": float(args.ray_num_cpus or os.cpu_count() or 1)}
         if args.ray_num_gpus is not None:
             will_have["GPU"] = float(args.ray_num_gpus)
-        problem = _resource_problem(
+        problem = runner.resource_problem(
             prepared, will_have, "the local Ray instance would have", only_named=True
         )
         if problem:
             raise UsageError(problem)
-    resumable = _resumable(prepared, source) if args.resume else {}
+    resumable = runner.resumable(prepared, source) if args.resume else {}
 
     # Piped or redirected to a file, stdout is block-buffered: progress of a
     # long run would only appear at its end.
     if isinstance(sys.stdout, io.TextIOWrapper):
         sys.stdout.reconfigure(line_buffering=True)
-    plain_output()
-    quiet_logs()
+    output.plain_output()
+    output.quiet_logs()
     try:
-        init_ray(args, runtime_env={"worker_process_setup_hook": worker_setup_hook()})
+        init_ray(args, runtime_env={"worker_process_setup_hook": output.worker_setup_hook()})
     except ConnectionError as err:
         print_error(
             f"--ray-address {args.ray_address}: {err}. If the log above says "
@@ -315,7 +284,7 @@ def train_experiments(data: Any, source: str, args: argparse.Namespace) -> int:
     import ray
 
     try:
-        problem = _resource_problem(prepared, ray.cluster_resources(), "the Ray cluster has")
+        problem = runner.resource_problem(prepared, ray.cluster_resources(), "the Ray cluster has")
         if problem and local:
             raise UsageError(problem)
         if problem:
@@ -323,32 +292,33 @@ def train_experiments(data: Any, source: str, args: argparse.Namespace) -> int:
         failed = False
         for item in prepared:
             if item.spec.name in resumable:
-                results, watch = _resume(item, resumable[item.spec.name], verbose=1 + args.verbose)
+                path = resumable[item.spec.name]
+                results, watch = runner.resume_experiment(item, path, verbose=1 + args.verbose)
             else:
-                results, watch = _run(item, verbose=1 + args.verbose)
-            failed |= report(item, results, watch)
+                results, watch = runner.run_experiment(item, verbose=1 + args.verbose)
+            failed |= report.report(item, results, watch)
         return EXIT_FAILED if failed else EXIT_OK
     finally:
         ray.shutdown()
 
 
-def _prepare(data: Any, source: str, args: argparse.Namespace) -> list[PreparedExperiment]:
-    stop = None if args.stop is None else experiment.parse_json_option(args.stop, "--stop")
-    config = None if args.config is None else experiment.parse_json_option(args.config, "--config")
-    keys = {
-        "checkpoint_freq": args.checkpoint_freq,
-        "checkpoint_at_end": args.checkpoint_at_end,
-        "keep_checkpoints_num": args.keep_checkpoints_num,
-        "num_samples": args.num_samples,
-    }
-    keys = {k: v for k, v in keys.items() if v is not None}
-    specs = [
-        experiment.apply_overrides(
-            spec, stop=stop, config=config, storage_path=args.storage_path, experiment_keys=keys
-        )
-        for spec in experiment.parse_experiments(data, source)
-    ]
-    return [experiment.prepare_experiment(spec) for spec in specs]
+def _prepare(
+    data: Any, source: str, args: argparse.Namespace
+) -> list[experiments.PreparedExperiment]:
+    stop = None if args.stop is None else parse_json_option(args.stop, "--stop")
+    config = None if args.config is None else parse_json_option(args.config, "--config")
+    specs = experiments.parse(
+        data,
+        source=source,
+        stop=stop,
+        config=config,
+        storage_path=args.storage_path,
+        num_samples=args.num_samples,
+        checkpoint_freq=args.checkpoint_freq,
+        checkpoint_at_end=args.checkpoint_at_end,
+        keep_checkpoints_num=args.keep_checkpoints_num,
+    )
+    return [experiments.prepare(spec) for spec in specs]
 
 
 #: The options whose values Tune's saved experiment state holds: (attribute, flag).
@@ -378,565 +348,3 @@ def _check_resume_options(args: argparse.Namespace) -> None:
             "cannot change them; drop "
             f"{'it' if len(given) == 1 else 'them'}, or train anew under another --storage-path"
         )
-
-
-def _resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, str]:
-    """The experiments that --resume continues: name -> experiment directory.
-
-    Each one is checked before Ray starts: Tune's state must be there
-    (`Tuner.can_restore`), the file must name the algorithm it was run with,
-    and the checkpoint each unfinished or failed trial continues from must
-    be readable. Experiments of the file without saved state (the run ended
-    before it reached them) start from the beginning; if none has any, the
-    path is wrong, and that is an error.
-    """
-    from ray import tune
-
-    found = {}
-    for item in prepared:
-        path = _join(item.storage_path, item.spec.name)
-        if tune.Tuner.can_restore(path):
-            _check_resumed_trials(item, path)
-            found[item.spec.name] = path
-    if not found:
-        paths = ", ".join(_join(item.storage_path, item.spec.name) for item in prepared)
-        raise UsageError(
-            f"--resume: nothing to resume at {paths}: expected the experiment directory with "
-            f"Tune's saved state (tuner.pkl, experiment_state-*.json) that an earlier "
-            f"'rllib train' of {source} wrote there; check --storage-path (or the "
-            "experiment's storage_path)"
-        )
-    return found
-
-
-def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
-    """Checks what Tune would resume at `path`: the algorithm and the trials' checkpoints."""
-    from ray.tune import ExperimentAnalysis
-
-    from dve_rllib.analysis.checkpoints import check_checkpoint_files
-
-    trials = ExperimentAnalysis(path).trials
-    names = {trial.trainable_name for trial in trials}
-    if names and names != {item.spec.run}:
-        raise UsageError(
-            f"{item.spec.where}: --resume: {path} holds an experiment of "
-            f"{' and '.join(sorted(names))}, but the file says 'run: {item.spec.run}'"
-        )
-    for trial in trials:
-        if trial.status != "TERMINATED" and trial.checkpoint is not None:
-            check_checkpoint_files(trial.checkpoint.path)
-
-
-def _resume(item: PreparedExperiment, path: str, verbose: int) -> tuple[ResultGrid, Any]:
-    """Continues one experiment with `tune.Tuner.restore`.
-
-    Unfinished trials (running or pending when the driver died) and failed
-    ones continue from their last checkpoint (`resume_errored`; a trial
-    without one starts over); finished trials stay as they are. The stop
-    criteria and config are the saved ones.
-    """
-    from ray import tune
-
-    os.environ["RAY_AIR_NEW_OUTPUT"] = "0"  # as in _run: the classic reporter
-    tuner = tune.Tuner.restore(
-        path,
-        trainable=item.algo_cls,
-        resume_unfinished=True,
-        resume_errored=True,
-        restart_errored=False,
-    )
-    run_config = _restored_run_config(tuner)
-    stop = run_config.stop if run_config is not None and isinstance(run_config.stop, dict) else {}
-    watch = trial_watch(stop or {})
-    if run_config is not None:
-        # The saved callbacks are unpickled copies: the summary needs one it can read.
-        run_config.callbacks = [watch]
-        run_config.verbose = min(verbose, 3)
-        run_config.progress_reporter = _progress_reporter(item, path)
-    print(f"resuming {path} (stop: {json.dumps(stop) if stop else 'none'})")
-    return tuner.fit(), watch
-
-
-def _restored_run_config(tuner: Any) -> Any:
-    """The RunConfig that `Tuner.restore` unpickled, or None.
-
-    Tune has no public accessor; its `Tuner` keeps a `TunerInternal` whose
-    `get_run_config()` returns the live object that `fit()` uses. Should
-    that move, the resume still runs, with the saved reporter and callbacks.
-    """
-    internal = getattr(tuner, "_local_tuner", None)
-    getter = getattr(internal, "get_run_config", None)
-    return getter() if callable(getter) else None
-
-
-def _resource_problem(
-    prepared: Sequence[PreparedExperiment],
-    total: dict[str, float],
-    has: str,
-    only_named: bool = False,
-) -> str | None:
-    """Why a trial could never be placed on a cluster of `total` resources, or None.
-
-    Tune would otherwise keep such a trial PENDING forever, e.g. PPO with
-    num_env_runners: 2 needs 3 CPUs (one for the algorithm itself). With
-    `only_named`, resources missing from `total` are not known, not absent.
-    """
-    for item in prepared:
-        short = {
-            k: v
-            for k, v in item.resources.items()
-            if (k in total or not only_named) and v > total.get(k, 0.0)
-        }
-        if short:
-            have = {k: total.get(k, 0.0) for k in short}
-            return (
-                f"{item.spec.where}: one trial needs {_format_resources(item.resources)} "
-                f"but {has} {_format_resources(have)}; lower num_env_runners, "
-                "num_learners or their num_cpus_*/num_gpus_* settings (or raise --ray-num-cpus)"
-            )
-    return None
-
-
-def _format_resources(resources: dict[str, float]) -> str:
-    return ", ".join(f"{v:g} {k}" for k, v in sorted(resources.items()))
-
-
-def _run(item: PreparedExperiment, verbose: int) -> tuple[ResultGrid, Any]:
-    """Runs one experiment with `tune.Tuner`."""
-    from ray import tune
-
-    # The new Tune output ignores a custom reporter, and the table it infers
-    # shows none of RLlib's nested metrics.
-    os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
-    spec = item.spec
-    reporter = _progress_reporter(item, _join(item.storage_path, spec.name))
-    watch = trial_watch(spec.stop)
-    tuner = tune.Tuner(
-        item.algo_cls,
-        param_space=item.algo_config,
-        tune_config=tune.TuneConfig(
-            num_samples=spec.num_samples,
-            scheduler=item.scheduler,
-            metric=item.metric if _rank_in_tune(item) else None,
-            mode=item.mode if _rank_in_tune(item) else None,
-        ),
-        run_config=tune.RunConfig(
-            name=spec.name,
-            storage_path=item.storage_path,
-            stop=spec.stop or None,
-            checkpoint_config=tune.CheckpointConfig(**spec.checkpoint),
-            failure_config=tune.FailureConfig(max_failures=spec.max_failures),
-            verbose=min(verbose, 3),
-            progress_reporter=reporter,
-            callbacks=[watch],
-        ),
-    )
-    if not spec.stop:
-        print_warning(f"{spec.where} has no stop criteria; it runs until interrupted")
-    return tuner.fit(), watch
-
-
-def _rank_in_tune(item: PreparedExperiment) -> bool:
-    # metric/mode go to TuneConfig only when asked for (or a scheduler needs
-    # them): there Tune fails a trial whose result lacks the metric, and
-    # RLlib reports no episode return before the first episode ends.
-    spec = item.spec
-    return spec.metric is not None or spec.mode is not None or item.scheduler is not None
-
-
-def _progress_reporter(item: PreparedExperiment, experiment_path: str) -> Any:
-    """The progress table of one experiment: RLlib's main metrics and the searched values."""
-    rank_in_tune = _rank_in_tune(item)
-    metric_columns = {
-        "training_iteration": "iter",
-        "time_total_s": "time (s)",
-        "num_env_steps_sampled_lifetime": "env steps",
-        "env_runners/episode_return_mean": "return",
-        "env_runners/episode_len_mean": "ep. length",
-    }
-    metric_columns.setdefault(item.metric, item.metric)
-    return _reporter(
-        experiment_path=experiment_path,
-        metric_columns=metric_columns,
-        # An empty mapping would make Tune print the whole config as the best
-        # trial's "parameters"; with nothing searched, the env says enough.
-        parameter_columns={key: _display_key(key) for key in item.searched} or {"env": "env"},
-        max_report_frequency=PROGRESS_INTERVAL_S,
-        # Tune's default prints the trial table only at the end below -vvv.
-        print_intermediate_tables=True,
-        metric=None if rank_in_tune else item.metric,
-        mode=None if rank_in_tune else item.mode,
-        sort_by_metric=True,
-    )
-
-
-def _reporter(experiment_path: str, **kwargs: Any) -> Any:
-    """Tune's CLIReporter, its "Result logdir" line naming where the results go.
-
-    Tune prints the driver's staging directory in Ray's session temp dir
-    there; the results, logs and checkpoints are under the storage path.
-    `report` is the method a reporter overrides; `_progress_str` is the
-    table CLIReporter.report prints.
-    """
-    from ray.tune import CLIReporter
-
-    class Reporter(CLIReporter):
-        def report(self, trials: list[Any], done: bool, *sys_info: str) -> None:
-            text = self._progress_str(trials, done, *sys_info)
-            print(re.sub(r"(?m)^Result logdir: .*$", f"Result logdir: {experiment_path}", text))
-
-    return Reporter(**kwargs)
-
-
-def trial_watch(stop: dict[str, float]) -> Callback:
-    """A Tune callback for what Tune leaves unsaid, and for the summary.
-
-    It warns when a stop key is missing from a trial's first result (Tune
-    only logs that, buried in the progress output, and then trains forever,
-    e.g. for the old-stack name episode_reward_mean); it keeps the config of
-    each failed trial (`Result.config` comes from the last reported result
-    and is None for a trial that failed while being built); and it keeps,
-    per trial, the last result with training and with evaluation episodes:
-    an evaluation runs only every `evaluation_interval` iterations, and an
-    iteration may end no episode at all.
-    """
-    from ray.tune import Callback
-
-    class Watch(Callback):
-        def __init__(self) -> None:
-            self.failed_configs: dict[str, dict] = {}
-            self.episodes: dict[str, dict[str, dict]] = {}
-            self._seen: set[str] = set()
-
-        def on_trial_result(
-            self, iteration: int, trials: list[Any], trial: Any, result: dict, **info: Any
-        ) -> None:
-            kept = self.episodes.setdefault(trial.path, {})
-            for group, prefix, _ in EPISODE_GROUPS:
-                if _finite(_lookup(result, f"{prefix}/episode_return_mean")):
-                    kept[group] = result
-            if trial.trial_id not in self._seen:
-                self._seen.add(trial.trial_id)
-                self._check_stop_keys(trial, result)
-
-        def _check_stop_keys(self, trial: Any, result: dict) -> None:
-            for key in stop:
-                if _lookup(result, key) is None:
-                    close = difflib.get_close_matches(key, _flat_keys(result), n=3, cutoff=0.6)
-                    hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
-                    print_warning(
-                        f"stop key {key!r} is not in the first result of {trial}{hint} If it "
-                        "is never reported, only the other stop criteria can end the trial."
-                    )
-
-        def on_trial_error(
-            self, iteration: int, trials: list[Any], trial: Any, **info: Any
-        ) -> None:
-            self.failed_configs[trial.path] = trial.config
-
-    return Watch()
-
-
-# --------------------------------------------------------------------------
-# The summary
-# --------------------------------------------------------------------------
-
-#: (label, result key prefix, navigation-efficiency key) of the episode metrics.
-EPISODE_GROUPS = (
-    ("training", "env_runners", "dve/train_navigation_efficiency_x1e-2"),
-    ("evaluation", "evaluation/env_runners", "dve/evaluation_navigation_efficiency_x1e-2"),
-)
-
-
-def report(item: PreparedExperiment, results: ResultGrid, watch: Any) -> bool:
-    """Prints what the experiment gave and what to do next; returns whether a trial failed."""
-    spec = item.spec
-    failed = [r for r in results if r.error is not None]
-    experiment_path = results.experiment_path
-    print(
-        f"\n== {spec.name}: {len(results)} trial(s), {len(failed)} failed; "
-        f"results in {experiment_path}"
-    )
-    done = [r for r in results if r.error is None]
-    ranked = _ranked(done, item.metric, item.mode)
-    if len(results) > 1 and not ranked:
-        print(f"no trial reported {item.metric!r}, so there is no best trial")
-    if len(done) > SUMMARY_MAX_TRIALS:
-        shown = ranked[:1] or done[:1]
-    else:
-        shown = ranked + [r for r in done if all(r is not x for x in ranked)]
-    for result in shown:
-        name = os.path.basename(result.path)
-        if len(results) > 1 and ranked and result is ranked[0]:
-            print(f"best trial ({item.metric}, {item.mode}): {name}")
-        else:
-            print(f"trial {name}")
-        # A trial that ended before a --resume reports nothing now: its last result
-        # (all that Tune kept of it) stands in.
-        episodes = watch.episodes.get(result.path) or _episodes_of(result.metrics or {})
-        for line in trial_summary(result, item, episodes):
-            print(f"  {line}")
-    if len(done) > len(shown):
-        print(f"({len(done) - len(shown)} more finished trials: see TensorBoard)")
-    for result in failed:
-        _print_failure(spec, result, watch.failed_configs.get(result.path, {}))
-    _print_next_steps(experiment_path, shown)
-    return bool(failed)
-
-
-def _episodes_of(metrics: dict) -> dict[str, dict]:
-    """The episode groups (training, evaluation) that one result has episodes of."""
-    return {
-        group: metrics
-        for group, prefix, _ in EPISODE_GROUPS
-        if _finite(_lookup(metrics, f"{prefix}/episode_return_mean"))
-    }
-
-
-def trial_summary(result: Result, item: PreparedExperiment, episodes: dict[str, dict]) -> list[str]:
-    """The lines about one finished trial: searched values, episodes, logs, checkpoint."""
-    metrics = result.metrics or {}
-    config = result.config or {}
-    lines = [f"{_display_key(key)} = {_lookup(config, key)!r}" for key in item.searched]
-    if item.metric not in {f"{p}/episode_return_mean" for _, p, _ in EPISODE_GROUPS}:
-        lines.append(f"{item.metric} = {_lookup(metrics, item.metric)}")
-    iterations = metrics.get("training_iteration")
-    steps = metrics.get("num_env_steps_sampled_lifetime")
-    seconds = metrics.get("time_total_s")
-    if iterations is not None:
-        after = f"{iterations} iteration(s)"
-        after += f", {int(steps):,} env steps" if _finite(steps) else ""
-        after += f", {seconds:.0f} s" if _finite(seconds) else ""
-        lines.append(f"trained {after}")
-    for group, prefix, efficiency_key in EPISODE_GROUPS:
-        row = episodes.get(group)
-        if row is None:
-            if group == "evaluation" and config.get("evaluation_interval"):
-                lines.append(
-                    f"evaluation: none yet (every {config['evaluation_interval']} iterations)"
-                )
-            elif group == "training":
-                lines.append("training: no episode ended yet")
-            continue
-        label = group
-        if group == "evaluation" and _evaluates_unseen_levels(config):
-            label = "evaluation (unseen levels)"
-        lines.append(f"{label}: {_episode_line(row, prefix, efficiency_key)}")
-    lines.append(f"logs (TensorBoard, result.json): {result.path}")
-    if result.checkpoint is not None:
-        lines.append(f"checkpoint: {result.checkpoint.path}")
-    else:
-        lines.append("checkpoint: none (save one with --checkpoint-at-end or --checkpoint-freq N)")
-    return lines
-
-
-def _episode_line(row: dict, prefix: str, efficiency_key: str) -> str:
-    """'return 6.67, length 185.7, navigation efficiency 3.59 x1e-2 (mean of 3 episodes, ...)'."""
-    parts = [f"return {_number(_lookup(row, f'{prefix}/episode_return_mean'))}"]
-    length = _lookup(row, f"{prefix}/episode_len_mean")
-    if _finite(length):
-        parts.append(f"length {_number(length)}")
-    efficiency = _lookup(row, efficiency_key)
-    if _finite(efficiency):
-        parts.append(f"navigation efficiency {_number(efficiency)} x1e-2")
-    count = _lookup(row, f"{prefix}/num_episodes")
-    lifetime = _lookup(row, f"{prefix}/num_episodes_lifetime")
-    where = f"iteration {row.get('training_iteration')}"
-    if _finite(count):
-        where = f"mean of the {int(count)} episode(s) that ended in {where}"
-    if _finite(lifetime) and prefix == "env_runners":
-        where += f"; {int(lifetime)} in all"
-    return f"{', '.join(parts)} ({where})"
-
-
-def _evaluates_unseen_levels(config: dict) -> bool:
-    evaluation_env = (config.get("evaluation_config") or {}).get("env_config") or {}
-    return evaluation_env.get("level_split") == "test"
-
-
-def _print_next_steps(experiment_path: str, shown: list[Any]) -> None:
-    print("next:")
-    print(f"  tensorboard --logdir {experiment_path}")
-    best = next((r for r in shown if r.checkpoint is not None), None)
-    if best is not None:
-        print(f"  rllib evaluate {best.checkpoint.path}")
-
-
-def _ranked(results: Sequence[Result], metric: str, mode: str) -> list[Result]:
-    """The trials that reported `metric` (last value), best first."""
-    scored = [(v, r) for r in results if _finite(v := _lookup(r.metrics or {}, metric))]
-    scored.sort(key=lambda pair: pair[0], reverse=mode == "max")
-    return [r for _, r in scored]
-
-
-def _print_failure(spec: experiment.ExperimentSpec, result: Result, trial_config: dict) -> None:
-    cause = root_cause(result.error)
-    env_cause = _env_creation_error(spec.env, trial_config)
-    if env_cause is not None:
-        also = "" if env_cause == cause else f"; the trial itself reported {cause}"
-        cause = f"{env_cause} (raised creating the env with this trial's env_config{also})"
-    print_error(
-        f"{spec.where}: trial {os.path.basename(result.path)} failed: "
-        f"{cause}\n  (traceback: {os.path.join(result.path, 'error.txt')})"
-    )
-
-
-def _env_creation_error(env: str, trial_config: dict[str, Any]) -> str | None:
-    """The error creating the trial's env raises on the cluster, or None.
-
-    When a remote env runner cannot create its env, RLlib 2.60 (with the
-    default restart_failed_env_runners=True) only logs the env's error and
-    the trial then fails with an unrelated IndexError in
-    EnvRunnerGroup.get_spaces. Creating one env again, as a Ray task where
-    the env runners ran, recovers the real cause.
-    """
-    import ray
-
-    probe = ray.remote(num_cpus=0, max_retries=0)(probe_env)
-    task = probe.remote(env, dict(trial_config.get("env_config") or {}))
-    try:
-        ray.get(task, timeout=300)
-    except ray.exceptions.GetTimeoutError:
-        ray.cancel(task, force=True)
-        return None
-    except Exception as err:  # noqa: BLE001 (whatever the env raises is the answer)
-        return root_cause(err)
-    return None
-
-
-def probe_env(env: str, env_config: dict[str, Any]) -> None:
-    """Creates and closes one env the way RLlib's single-agent env runners do."""
-    import gymnasium as gym
-    from ray.rllib.env.env_context import EnvContext
-
-    creator = experiment.tune_env_creator(env)
-    if creator is not None:
-        instance = creator(EnvContext(env_config, worker_index=1, num_workers=1))
-    else:
-        instance = gym.make(env, **env_config)
-    instance.close()
-
-
-def root_cause(error: BaseException) -> str:
-    """The innermost error behind a trial failure, as 'ValueError: message'.
-
-    Tune hands back the trial's exception, often a RayTaskError or an actor
-    error whose text is a whole remote traceback; the user needs its last
-    'SomeError: message' line, e.g. the env's ValueError about env_config.
-    """
-    from ray.exceptions import RayError, RayTaskError
-
-    current: BaseException = error
-    for _ in range(20):  # chains are short; the bound guards against cycles
-        if isinstance(current, RayTaskError) and current.cause is not None:
-            nxt = current.cause
-        else:
-            nxt = current.__cause__
-        if nxt is None or nxt is current:
-            break
-        current = nxt
-    text = str(current).strip()
-    if isinstance(current, RayError):  # its text is a remote traceback
-        matches = re.findall(r"^(\w+(?:Error|Exception|Exit)): (.+)$", text, flags=re.MULTILINE)
-        if matches:
-            name, message = matches[-1]
-            return f"{name}: {message}"
-    first_line = text.splitlines()[0] if text else ""
-    return f"{type(current).__name__}: {first_line}" if first_line else type(current).__name__
-
-
-# --------------------------------------------------------------------------
-# Output: colour and noise
-# --------------------------------------------------------------------------
-
-
-def plain_output() -> None:
-    """No ANSI colour codes on a stream that is not a terminal (or anywhere with NO_COLOR).
-
-    Ray colours the '(pid=...)' prefix of worker output (RAY_COLOR_PREFIX=0
-    turns that off) and a few words of its own messages (colorama's
-    stripping wrapper removes those).
-    """
-    import colorama
-
-    no_color = bool(os.environ.get("NO_COLOR"))
-    for name in ("stdout", "stderr"):
-        stream = getattr(sys, name)
-        if isinstance(stream, colorama.ansitowin32.StreamWrapper):
-            continue
-        if no_color or not (hasattr(stream, "isatty") and stream.isatty()):
-            os.environ["RAY_COLOR_PREFIX"] = "0"
-            setattr(sys, name, colorama.AnsiToWin32(stream, strip=True, convert=False).stream)
-
-
-def quiet_logs(rules: Sequence[tuple[str, str]] = QUIET_LOGS) -> None:
-    """Drops the log records of `rules` ((logger, message start) pairs) in this process."""
-    for name, prefix in rules:
-        logging.getLogger(name).addFilter(_drop_starting_with(prefix))
-
-
-def _drop_starting_with(prefix: str) -> Callable[[logging.LogRecord], bool]:
-    return lambda record: not record.getMessage().startswith(prefix)
-
-
-def worker_setup_hook(rules: Sequence[tuple[str, str]] = QUIET_LOGS) -> Callable[[], None]:
-    """A `worker_process_setup_hook` that installs the `rules` log filters in each Ray worker.
-
-    A nested function, so that Ray pickles it by value: the workers of a
-    joined cluster need not have dve_rllib installed to run it.
-    """
-    rules = tuple(rules)
-
-    def quiet() -> None:
-        import logging
-
-        for name, prefix in rules:
-            logging.getLogger(name).addFilter(
-                lambda record, prefix=prefix: not record.getMessage().startswith(prefix)
-            )
-
-    return quiet
-
-
-# --------------------------------------------------------------------------
-# Small helpers
-# --------------------------------------------------------------------------
-
-
-def _display_key(key: str) -> str:
-    """A param-space key as the YAML writes it (`to_dict()` says _model_config)."""
-    prefix = "_model_config/"
-    return "model_config/" + key[len(prefix) :] if key.startswith(prefix) else key
-
-
-def _lookup(nested: dict[str, Any], key: str) -> Any:
-    """`nested['a']['b']` for key 'a/b' (a result key such as 'env_runners/num_episodes')."""
-    if key in nested:  # flat keys such as 'dve/x' reported as such
-        return nested[key]
-    value: Any = nested
-    for part in key.split("/"):
-        if not isinstance(value, dict) or part not in value:
-            return None
-        value = value[part]
-    return value
-
-
-def _flat_keys(nested: dict[str, Any], prefix: str = "") -> list[str]:
-    keys = []
-    for key, value in nested.items():
-        path = f"{prefix}{key}"
-        keys += _flat_keys(value, f"{path}/") if isinstance(value, dict) else [path]
-    return keys
-
-
-def _finite(value: Any) -> bool:
-    """A finite number (numpy's too: results hold np.int64 counts)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _number(value: Any) -> str:
-    return f"{value:.4g}" if _finite(value) else str(value)
-
-
-def _join(storage_path: str, name: str) -> str:
-    return f"{storage_path.rstrip('/')}/{name}"

@@ -128,8 +128,8 @@ class GAEFromRolloutValues(GAEWithValuePredictions):
 
     Needs episodes sampled by a module whose ``forward_exploration`` returns
     ``Columns.VF_PREDS`` (``ActorCriticRLModule`` with
-    ``model_config["values_in_rollout"]``, which DVEPPOConfig's
-    ``values_from_rollout=True`` sets). Only the bootstrap values, one per
+    ``model_config["values_from_rollout"]``, which PPO2Config's (and
+    DVEPPOConfig's) ``values_from_rollout=True`` sets). Only the bootstrap values, one per
     episode chunk, run through the learner's module (same weights as the
     rollout's in PPO).
     """
@@ -143,8 +143,8 @@ class GAEFromRolloutValues(GAEWithValuePredictions):
                 raise ValueError(
                     f"episode {episode.id_!r} has no {Columns.VF_PREDS!r} in its "
                     "extra_model_outputs: the env runners' module did not compute the "
-                    "values; sample with model_config['values_in_rollout']=True "
-                    "(DVEPPOConfig: .training(values_from_rollout=True)) or use "
+                    "values; sample with model_config['values_from_rollout']=True "
+                    "(PPO2Config, DVEPPOConfig: .training(values_from_rollout=True)) or use "
                     "values_from_rollout=False (a value pass on the learner)"
                 )
             rollout = episode.get_extra_model_outputs(

@@ -78,7 +78,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dve_rllib.checks import is_int, is_number
+from dve_rllib.checks import is_int, is_number, resolve_options
 
 DEFAULT_TESTBED_CONFIG: Mapping[str, int | float] = {
     "num_scenes": 4,
@@ -162,14 +162,14 @@ def resolve_testbed_config(config: Mapping[str, Any] | None) -> TestbedSpec:
 
     Raises ValueError naming the first bad key and its allowed values.
     """
-    config = dict(config or {})
-    unknown = sorted(set(config) - set(DEFAULT_TESTBED_CONFIG))
-    if unknown:
-        raise ValueError(
+    cfg = resolve_options(
+        config,
+        DEFAULT_TESTBED_CONFIG,
+        message=lambda unknown: (
             f"unknown testbed config key {unknown[0]!r}; "
             f"allowed keys: {list(DEFAULT_TESTBED_CONFIG)}"
-        )
-    cfg = {**DEFAULT_TESTBED_CONFIG, **config}
+        ),
+    )
 
     def check(key: str, ok: Callable[[int], bool], allowed: str) -> None:
         if not (is_int(cfg[key]) and ok(cfg[key])):

@@ -1,7 +1,7 @@
 """The actor-critic RLModule: IMPALA CNN (or MLP, or SAVN's) -> LSTM -> policy head + critic head.
 
 The critic is a :class:`~dve_rllib.models.value_heads.DVEValueHead`; the
-CNN-LSTM PPO baseline is its N_b = 1 case (``value_head="scalar"``).
+CNN-LSTM PPO baseline is its N_b = 1 case (``dve_value_head="scalar"``).
 
 model_config keys (defaults in :data:`DEFAULT_MODEL_CONFIG`, the paper's):
 
@@ -16,10 +16,11 @@ model_config keys (defaults in :data:`DEFAULT_MODEL_CONFIG`, the paper's):
   where the CPU or GPU has native bfloat16, float32 elsewhere; decided once
   per process and device, logged; :mod:`dve_rllib.models.precision`),
   ``"float32"`` or ``"bfloat16"``.
-- ``values_in_rollout`` (False): the env runners' module keeps the critic and
+- ``values_from_rollout`` (False): the env runners' module keeps the critic and
   ``forward_exploration`` also returns ``Columns.VF_PREDS`` = V(s_t), so that
   PPO's advantage connector reuses the rollout's values instead of a second
-  pass over the batch (DVEPPOConfig sets it from ``values_from_rollout``).
+  pass over the batch (PPO2Config and DVEPPOConfig set it from their option of
+  the same name).
 - ``value_pass_chunk_frames`` (512): ``compute_values`` without embeddings
   (a value pass over a [B, T] batch) runs over row chunks of about this many
   frames: one forward over a whole train batch is slower than the same frames
@@ -30,18 +31,22 @@ model_config keys (defaults in :data:`DEFAULT_MODEL_CONFIG`, the paper's):
   ``nav_dropout`` 0.25 (after the first 1x1 conv and after the pointwise
   conv, as SAVN). SAVN's LSTM has 512 cells: set ``lstm_cell_size`` 512.
 - ``use_lstm`` True, ``lstm_cell_size`` 256, ``max_seq_len`` 32.
-- ``value_head``: ``"scalar"`` or ``"dve"``; ``num_value_heads`` N_b (dve only);
-  ``mu_input``: ``"lstm"`` (default) or ``"cnn"``: what the value hypotheses
-  mu_i read. The attention alpha always reads the LSTM output (it must see
-  the trajectory to infer the scene).
+- ``dve_value_head``: ``"scalar"`` (default here) or ``"dve"``; ``dve_num_heads``
+  N_b (dve only); ``dve_mu_input``: ``"lstm"`` (default) or ``"cnn"``: what the
+  value hypotheses mu_i read. The attention alpha always reads the LSTM output
+  (it must see the trajectory to infer the scene). The DVE configs set these
+  from their options of the same names (``.dve(...)``).
+- The keys' names before 0.1.0 (``value_head``, ``num_value_heads``,
+  ``mu_input``, ``values_in_rollout``: :data:`dve_rllib.options.OLD_MODEL_CONFIG_KEYS`),
+  e.g. in a checkpoint saved before, are still read.
 
-Why ``mu_input="lstm"`` by default: the paper feeds "the output from the LSTM
+Why ``dve_mu_input="lstm"`` by default: the paper feeds "the output from the LSTM
 to both actor and critic" and describes DVE as a change of the critic's last
 layer only, so keeping the critic's input makes N_b = 1 exactly the baseline
 critic and PPO-vs-DVE comparisons isolate the head. ``"cnn"`` is the literal
 reading of mu_i(s_t) as a function of the current frame alone.
 
-Three measured costs shape the forward pass (README, "The model"): ``compute_values``
+Three measured costs shape the forward pass (docs/model.md, "The model"): ``compute_values``
 without embeddings (RLlib's GAE connector calls it on the whole batch) runs
 under ``torch.no_grad``; the CNN runs only on the valid steps of a zero-padded
 [B, T] batch (``Columns.SEQ_LENS``), not on the padding; and frames travel as
@@ -85,6 +90,7 @@ from dve_rllib.models.columns import DVEColumns
 from dve_rllib.models.encoders import ImpalaCNN, MLPEncoder, NavigationEncoder
 from dve_rllib.models.precision import COMPUTE_DTYPES
 from dve_rllib.models.value_heads import DVEValueHead
+from dve_rllib.options import MODULE_DEFAULTS, MU_INPUTS, OLD_MODEL_CONFIG_KEYS, VALUE_HEADS
 
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "encoder": "auto",
@@ -95,13 +101,11 @@ DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "use_lstm": True,
     "lstm_cell_size": 256,
     "max_seq_len": 32,
-    "value_head": "scalar",
-    "num_value_heads": 3,
-    "mu_input": "lstm",
+    # The option keys' module defaults (one table with the configs' defaults).
+    **MODULE_DEFAULTS,
     "nav_embed_dim": 64,
     "nav_action_embed_dim": 10,
     "nav_dropout": 0.25,
-    "values_in_rollout": False,
     "value_pass_chunk_frames": 512,
 }
 
@@ -110,8 +114,8 @@ NAVIGATION_KEYS = ("visual", "target", "previous_action")
 
 _CHOICES = {
     "encoder": ("auto", "impala_cnn", "mlp", "navigation"),
-    "value_head": ("scalar", "dve"),
-    "mu_input": ("lstm", "cnn"),
+    "dve_value_head": VALUE_HEADS,
+    "dve_mu_input": MU_INPUTS,
     "cnn_compute_dtype": COMPUTE_DTYPES,
 }
 
@@ -124,17 +128,23 @@ def resolve_model_config(model_config: dict[str, Any] | None) -> dict[str, Any]:
     """
     if dataclasses.is_dataclass(model_config):
         model_config = dataclasses.asdict(model_config)
-    cfg = {**DEFAULT_MODEL_CONFIG, **(model_config or {})}
+    from dve_rllib.checks import resolve_options
+
+    # RLlib's DefaultModelConfig keys are kept; a key's new name wins over its old one.
+    cfg = resolve_options(
+        model_config, DEFAULT_MODEL_CONFIG, unknown="keep", renamed=OLD_MODEL_CONFIG_KEYS
+    )
     for key, allowed in _CHOICES.items():
         if cfg[key] not in allowed:
             raise ValueError(f"model_config[{key!r}] = {cfg[key]!r}; allowed: {list(allowed)}")
-    if int(cfg["num_value_heads"]) < 1:
+    if int(cfg["dve_num_heads"]) < 1:
         raise ValueError(
-            f"model_config['num_value_heads'] (N_b) = {cfg['num_value_heads']}; must be >= 1"
+            f"model_config['dve_num_heads'] (N_b) = {cfg['dve_num_heads']}; must be >= 1"
         )
-    if not isinstance(cfg["values_in_rollout"], bool):
+    if not isinstance(cfg["values_from_rollout"], bool):
         raise ValueError(
-            f"model_config['values_in_rollout'] = {cfg['values_in_rollout']!r}; must be true or false"
+            f"model_config['values_from_rollout'] = {cfg['values_from_rollout']!r}; "
+            "must be true or false"
         )
     for key in (
         "lstm_cell_size",
@@ -191,13 +201,13 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         # Attribute name listed in get_non_inference_attributes(): env runners
         # build this module with inference_only=True and drop the critic,
         # unless they compute the values for the advantage connector.
-        self._values_in_rollout = bool(cfg["values_in_rollout"])
+        self._values_from_rollout = bool(cfg["values_from_rollout"])
         self._value_pass_chunk_frames = int(cfg["value_pass_chunk_frames"])
-        if not self.inference_only or self._values_in_rollout:
-            if cfg["value_head"] == "scalar":
+        if not self.inference_only or self._values_from_rollout:
+            if cfg["dve_value_head"] == "scalar":
                 num_heads, self._mu_input = 1, "lstm"
             else:
-                num_heads, self._mu_input = int(cfg["num_value_heads"]), cfg["mu_input"]
+                num_heads, self._mu_input = int(cfg["dve_num_heads"]), cfg["dve_mu_input"]
             mu_dim = features_dim if self._mu_input == "cnn" else latent_dim
             self._value_head = DVEValueHead(mu_dim, latent_dim, num_heads)
 
@@ -250,8 +260,8 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     @override(InferenceOnlyAPI)
     def get_non_inference_attributes(self) -> list[str]:
-        # With values_in_rollout the env runners need the critic's weights too.
-        return [] if self._values_in_rollout else ["_value_head"]
+        # With values_from_rollout the env runners need the critic's weights too.
+        return [] if self._values_from_rollout else ["_value_head"]
 
     @override(TorchRLModule)
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
@@ -263,7 +273,7 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     @override(TorchRLModule)
     def _forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        """``_forward`` (no_grad), plus V(s_t) as ``Columns.VF_PREDS`` with values_in_rollout.
+        """``_forward`` (no_grad), plus V(s_t) as ``Columns.VF_PREDS`` with values_from_rollout.
 
         The env runner stores every output column in the episode's
         ``extra_model_outputs``; :class:`~dve_rllib.connectors.GAEFromRolloutValues`
@@ -271,7 +281,7 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         next to the CNN's millions.
         """
         with torch.no_grad():
-            if not self._values_in_rollout:
+            if not self._values_from_rollout:
                 return self._forward(batch, **kwargs)
             features, latent, state_out = self._encode(batch)
             values, _, _ = self._head({"features": features, "latent": latent})

@@ -2,8 +2,8 @@
 
 ``rllib example list`` / ``rllib example get NAME`` read them from here, so
 a wheel install has them too; in a source checkout the top-level
-``tuned_examples/`` is this folder. The files are written by
-``generate.py`` from one table of settings (``dve_rllib.variants``).
+``tuned_examples/`` is this folder. ``rllib example generate`` writes the
+files from one table of settings (``generate.py``, on ``dve_rllib.variants``).
 """
 
 from __future__ import annotations

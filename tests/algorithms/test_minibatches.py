@@ -26,7 +26,7 @@ def _padded_batch(rows: int, seq_len: int = 32) -> MultiAgentBatch:
         {"row": np.repeat(np.arange(rows)[:, None], seq_len, 1), Columns.SEQ_LENS: seq_lens},
         _zero_padded=True,
     )
-    data._slice_seq_lens_in_B = True
+    data.enable_slicing_by_batch_id()
     return MultiAgentBatch({"p": data}, env_steps=int(seq_lens.sum()))
 
 

@@ -7,6 +7,8 @@ import torch
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.core.columns import Columns
 
+from dve_rllib.algorithms.ppo2_learner import PPO2TorchLearner
+from dve_rllib.rllib_private import learner_connector
 from tests.connectors.test_gae import MODULE, _batches, _config
 
 
@@ -21,7 +23,10 @@ def _loss(learner, batch, **options):
     for name, value in options.items():
         setattr(config, name, value)
     fwd_out = learner.module[MODULE].forward_train(batch)
-    return learner._ppo_loss(MODULE, config, batch, fwd_out), config, fwd_out
+    loss = PPO2TorchLearner.compute_loss_for_module(
+        learner, module_id=MODULE, config=config, batch=batch, fwd_out=fwd_out
+    )
+    return loss, config, fwd_out
 
 
 def test_rllib_mode_is_rllibs_own_ppo_loss(learner_and_batch):
@@ -72,7 +77,7 @@ def test_adam_uses_the_configured_epsilon(learner_and_batch):
 
 
 def test_the_pipeline_keeps_v_old_and_uses_normalised_rewards_only_when_asked():
-    names = lambda learner: [type(c).__name__ for c in learner._learner_connector.connectors]  # noqa: E731
+    names = lambda learner: [type(c).__name__ for c in learner_connector(learner).connectors]  # noqa: E731
     plain, _ = _batches(_config(use_lstm=False, value_head="scalar"))
     assert "GAEFromRolloutValues" in names(plain)  # the default: values from the rollout
     recompute = copy.deepcopy(_config(use_lstm=False, value_head="scalar")).training(
@@ -91,3 +96,25 @@ def test_the_pipeline_keeps_v_old_and_uses_normalised_rewards_only_when_asked():
     rewards = batch[Columns.REWARDS][batch[Columns.LOSS_MASK].bool()]
     assert (rewards > 0.0).all() and (rewards <= 10.0).all()
     assert rewards.max() == 10.0 and rewards.min() < 0.5
+
+
+def test_ppo2_config_trains_without_dve():
+    # The paper's baseline on its own: RLlib's PPO + ppo2's learner, no DVE options.
+    from dve_rllib import PPO2Config
+    from tests.connectors.test_gae import learner_and_episodes
+
+    config = (
+        PPO2Config()
+        .environment("short_cartpole")
+        .env_runners(num_env_runners=0, num_envs_per_env_runner=3, rollout_fragment_length=20)
+        .training(train_batch_size_per_learner=60, minibatch_size=30, num_epochs=1)
+        .rl_module(model_config={"encoder": "mlp", "mlp_hiddens": (8,), "lstm_cell_size": 8})
+        .debugging(seed=0)
+    )
+    learner, episodes = learner_and_episodes(config)
+    assert type(learner) is PPO2TorchLearner
+    assert "GAEFromRolloutValues" in [type(c).__name__ for c in learner_connector(learner)]
+    results = learner.update(episodes=episodes)
+    module_results = results[MODULE]
+    assert torch.isfinite(torch.as_tensor(module_results["total_loss"].peek()))
+    assert not any(key.startswith("dve_") for key in module_results)

@@ -48,7 +48,11 @@ def make_module(env_config: dict, value_head: str = "dve", num_value_heads: int 
     return ActorCriticRLModule(
         observation_space=env.observation_space,
         action_space=env.action_space,
-        model_config={**STUDY_MODEL, "value_head": value_head, "num_value_heads": num_value_heads},
+        model_config={
+            **STUDY_MODEL,
+            "dve_value_head": value_head,
+            "dve_num_heads": num_value_heads,
+        },
     )
 
 
@@ -195,18 +199,18 @@ def test_evaluate_agent_on_an_untrained_scalar_critic():
 
 
 def test_variants_map_to_the_dve_options():
-    assert study_dve_options("ppo", 3) == {"value_head": "scalar", "cc_schedule": "off"}
+    assert study_dve_options("ppo", 3) == {"dve_value_head": "scalar", "dve_cc_schedule": "off"}
     assert study_dve_options("dve", 4) == {
-        "value_head": "dve",
-        "num_heads": 4,
-        "cc_schedule": "off",
+        "dve_value_head": "dve",
+        "dve_num_heads": 4,
+        "dve_cc_schedule": "off",
     }
     assert study_dve_options("sparse_dve", 3) == {
-        "value_head": "dve",
-        "num_heads": 3,
-        "cc_schedule": "always",
-        "k1": 0.1,
-        "k2": 1.0,
+        "dve_value_head": "dve",
+        "dve_num_heads": 3,
+        "dve_cc_schedule": "always",
+        "dve_k1": 0.1,
+        "dve_k2": 1.0,
     }
     with pytest.raises(ValueError, match="'a2c'"):
         study_dve_options("a2c", 3)

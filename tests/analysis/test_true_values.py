@@ -81,8 +81,8 @@ def test_fine_tuning_changes_only_a_copy_of_the_critic_head_and_lowers_its_loss(
             "cnn_channels": (4, 8, 8),
             "cnn_out_dim": 32,
             "lstm_cell_size": 16,
-            "value_head": "dve",
-            "num_value_heads": 3,
+            "dve_value_head": "dve",
+            "dve_num_heads": 3,
         },
     )
     original = {name: p.detach().clone() for name, p in module.named_parameters()}

@@ -74,7 +74,7 @@ def test_measure_bound_in_process_restores_threads():
     target = 1 if before != 1 else 2
     rng_before = torch.random.get_rng_state()
     report = roofline.measure_bound(
-        {**TINY_MODEL, "value_head": "dve", "num_value_heads": 3},
+        {**TINY_MODEL, "dve_value_head": "dve", "dve_num_heads": 3},
         threads=target,
         envs=2,
         steps=4,
@@ -87,7 +87,7 @@ def test_measure_bound_in_process_restores_threads():
     assert torch.get_num_threads() == before
     assert torch.equal(torch.random.get_rng_state(), rng_before)
     assert report["setting"]["threads"] == target
-    assert report["setting"]["model_config"]["value_head"] == "dve"
+    assert report["setting"]["model_config"]["dve_value_head"] == "dve"
     assert all(_positive_finite(report["phases_median_s"][k]) for k in PHASES)
     assert report["cnn_memory_format"]["channels_last_trial"]["conv_weight"] == "channels_last"
     assert report["cnn_memory_format"]["channels_last_trial"]["conv_input"] == "channels_last"
@@ -104,7 +104,7 @@ def test_measure_bound_rejects_a_bad_setting():
         (["--dtype", "float16"], "--dtype"),
         (["--model-config", "{not json"], "--model-config"),
         (["--model-config", "[1, 2]"], "--model-config"),
-        (["--model-config", '{"value_head": "nope"}'], "--model-config"),
+        (["--model-config", '{"dve_value_head": "nope"}'], "--model-config"),
         (["--envs", "0"], "--envs"),
         (["--steps", "-3"], "--steps"),
         (["--repeats", "x"], "--repeats"),

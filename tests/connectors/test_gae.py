@@ -19,6 +19,7 @@ from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.tune.registry import register_env
 
 from dve_rllib import DVEPPOConfig
+from dve_rllib.rllib_private import learner_connector
 
 MODULE = "default_policy"
 
@@ -48,7 +49,7 @@ def _config(use_lstm: bool, value_head: str, values_from_rollout: bool = True) -
                 "max_seq_len": 7,
             }
         )
-        .dve(value_head=value_head, num_heads=2)
+        .dve(dve_value_head=value_head, dve_num_heads=2)
         .debugging(seed=0)
     )
 
@@ -71,7 +72,7 @@ def learner_and_episodes(config):
 
 def _batches(config):
     learner, episodes = learner_and_episodes(config)
-    ours_pipeline = learner._learner_connector
+    ours_pipeline = learner_connector(learner)
     rllib_pipeline = copy.deepcopy(ours_pipeline)
     ours_name = "GAEFromRolloutValues" if config.values_from_rollout else "GAEWithValuePredictions"
     assert ours_name in [type(piece).__name__ for piece in ours_pipeline.connectors]
@@ -122,8 +123,8 @@ def test_rollout_values_come_from_the_env_runner_and_are_required():
     plain = SingleAgentEnvRunner(config=_config(True, "dve", values_from_rollout=False))
     assert Columns.VF_PREDS not in plain.sample(num_timesteps=6)[0].extra_model_outputs
     learner = config.build_learner(env=runner.env)
-    with pytest.raises(ValueError, match="values_in_rollout"):
-        learner._learner_connector(
+    with pytest.raises(ValueError, match="model_config.'values_from_rollout'.=True"):
+        learner_connector(learner)(
             rl_module=learner.module,
             batch={},
             episodes=plain.sample(num_timesteps=6),

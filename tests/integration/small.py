@@ -1,4 +1,16 @@
-"""The small settings the integration tests share: CoinRun levels and a small CNN-LSTM."""
+"""The one factory for the tests' tiny algorithm configs: CoinRun levels and a small CNN-LSTM.
+
+``tiny_dveppo_config`` and ``tiny_dveimpala_config`` give a config that trains in
+seconds on the session's 2-CPU cluster; a test chains RLlib's own setters for
+what its assertions depend on (env runners, batch sizes, learning rate).
+The DVE options are passed by their YAML keys (``dve_value_head``,
+``dve_num_heads``, ``dve_cc_schedule``, ...), the one name a YAML, the config
+attribute and ``.dve(...)`` share.
+"""
+
+from __future__ import annotations
+
+from typing import Any
 
 COINRUN_LEVELS = {
     "env_name": "coinrun",
@@ -13,3 +25,67 @@ SMALL_MODEL = {
     "lstm_cell_size": 16,
     "max_seq_len": 16,
 }
+
+
+def tiny_dveppo_config(
+    *,
+    seed: int,
+    env: str = "procgen",
+    env_config: dict | None = None,
+    model_config: dict | None = None,
+    **dve_options: Any,
+):
+    """DVEPPO sampling in the driver (2 envs x 32 steps), one local learner, 128-step batches.
+
+    Args:
+        seed: ``.debugging(seed=...)``.
+        env: the registered env; ``"procgen"`` (default) steps its envs in one
+            ProcGen vector env.
+        env_config: defaults to ``COINRUN_LEVELS`` for ProcGen.
+        model_config: defaults to ``SMALL_MODEL``.
+        **dve_options: DVE options by their YAML keys, e.g. ``dve_num_heads=3``.
+    """
+    from dve_rllib import DVEPPOConfig
+
+    config = _tiny(DVEPPOConfig(), seed, env, env_config, model_config, dve_options)
+    return config.env_runners(
+        num_env_runners=0, num_envs_per_env_runner=2, rollout_fragment_length=32
+    ).training(train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1)
+
+
+def tiny_dveimpala_config(
+    *,
+    seed: int,
+    env: str = "procgen",
+    env_config: dict | None = None,
+    model_config: dict | None = None,
+    **dve_options: Any,
+):
+    """DVEIMPALA with one remote env runner (2 envs x 16 steps), one local learner, 64-step batches.
+
+    Args: as :func:`tiny_dveppo_config`'s.
+    """
+    from dve_rllib import DVEIMPALAConfig
+
+    config = _tiny(DVEIMPALAConfig(), seed, env, env_config, model_config, dve_options)
+    return config.env_runners(
+        num_env_runners=1, num_envs_per_env_runner=2, rollout_fragment_length=16
+    ).training(train_batch_size_per_learner=64)
+
+
+def _tiny(config, seed, env, env_config, model_config, dve_options):
+    unknown = [key for key in dve_options if not key.startswith("dve_") or not hasattr(config, key)]
+    assert not unknown, f"not DVE options: {unknown}"
+    if env_config is None and env == "procgen":
+        env_config = COINRUN_LEVELS
+    config = (
+        config.environment(env, env_config=dict(env_config or {}))
+        .learners(num_learners=0)
+        .rl_module(model_config=dict(SMALL_MODEL if model_config is None else model_config))
+        .debugging(seed=seed)
+    )
+    if env == "procgen":
+        config = config.env_runners(gym_env_vectorize_mode="vector_entry_point")
+    # The YAML keys: the same before and after the setter arguments took the dve_ names.
+    config.update_from_dict(dve_options)
+    return config

@@ -41,8 +41,7 @@ import numpy as np
 import pytest
 import torch
 
-from dve_rllib import DVEPPOConfig
-from tests.integration.small import COINRUN_LEVELS, SMALL_MODEL
+from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
@@ -50,36 +49,26 @@ MODULE = "default_policy"
 SEQ = 32  # the episode chunks of the equivalence test: 2 full LSTM sequences each
 
 
-def ddp_config(num_learners: int = 2, **dve) -> DVEPPOConfig:
+def ddp_config(num_learners: int = 2, **dve_options):
     """Sparse DVE with the paper's PPO details, a small CNN-LSTM, 64 env steps per learner."""
     return (
-        DVEPPOConfig()
-        .environment("procgen", env_config=COINRUN_LEVELS)
-        .env_runners(
-            num_env_runners=0,
-            num_envs_per_env_runner=2,
-            rollout_fragment_length=SEQ,
-            gym_env_vectorize_mode="vector_entry_point",
-        )
+        tiny_dveppo_config(seed=11, dve_value_head="dve", dve_num_heads=3, **dve_options)
+        .env_runners(rollout_fragment_length=SEQ)
         .learners(num_learners=num_learners, num_cpus_per_learner=1)
         .training(
             train_batch_size_per_learner=64,
             minibatch_size=64,
-            num_epochs=1,
             lr=5e-4,
             grad_clip=0.1,  # below the gradients' global norm here: clipping acts
             grad_clip_by="global_norm",
             use_kl_loss=False,
             entropy_coeff=0.01,
         )
-        .rl_module(model_config=SMALL_MODEL)
-        .debugging(seed=11)
-        .dve(value_head="dve", num_heads=3, **dve)
     )
 
 
 def test_two_learners_stay_identical_and_both_switch_cc_on(ray_session):
-    algo = ddp_config(cc_schedule="after", cc_after_env_steps=200).build_algo()
+    algo = ddp_config(dve_cc_schedule="after", dve_cc_after_env_steps=200).build_algo()
     try:
         results = [algo.train() for _ in range(3)]
 
@@ -190,7 +179,7 @@ def test_one_ddp_update_against_one_learner(ray_session):
     from ray.rllib.policy.sample_batch import MultiAgentBatch
     from ray.rllib.utils.minibatch_utils import ShardEpisodesIterator
 
-    config = ddp_config(cc_schedule="always").training(advantage_normalization="batch")
+    config = ddp_config(dve_cc_schedule="always").training(advantage_normalization="batch")
     episodes, spaces = _sample_equal_chunks(config, 4)
     local = config.copy().learners(num_learners=0).build_learner(spaces=spaces)
     group = config.build_learner_group(spaces=spaces)

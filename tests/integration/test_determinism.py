@@ -7,7 +7,7 @@ config. RLlib seeds env runner i with seed + i: its envs' first
 ``rand_seed``) and torch/numpy/random (``update_global_seed_if_necessary``,
 also in the learner);
 with one env runner nothing depends on the order in which Ray delivers
-results. See README.md, "Determinism".
+results. See docs/scaling.md, "Determinism".
 """
 
 from __future__ import annotations
@@ -17,8 +17,7 @@ import hashlib
 import numpy as np
 import pytest
 
-from dve_rllib import DVEPPOConfig
-from tests.integration.small import COINRUN_LEVELS, SMALL_MODEL
+from tests.integration.small import COINRUN_LEVELS, tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
@@ -36,21 +35,14 @@ LEARNER_KEYS = (
 RUNNER_KEYS = ("num_episodes", "episode_return_mean", "episode_len_mean", "num_env_steps_sampled")
 
 
-def config(seed: int) -> DVEPPOConfig:
+def config(seed: int):
+    """One remote env runner, 2 envs x 48 steps: a 192-step batch in 3 minibatches, 2 epochs."""
     return (
-        DVEPPOConfig()
-        .environment("procgen", env_config=COINRUN_LEVELS)
-        .env_runners(
-            num_env_runners=1,
-            num_envs_per_env_runner=2,
-            rollout_fragment_length=48,
-            gym_env_vectorize_mode="vector_entry_point",
+        tiny_dveppo_config(
+            seed=seed, dve_value_head="dve", dve_num_heads=3, dve_cc_schedule="always"
         )
-        .learners(num_learners=0)
-        .training(train_batch_size_per_learner=192, minibatch_size=64, num_epochs=2, lr=5e-4)
-        .rl_module(model_config=SMALL_MODEL)
-        .dve(value_head="dve", num_heads=3, cc_schedule="always")
-        .debugging(seed=seed)
+        .env_runners(num_env_runners=1, rollout_fragment_length=48)
+        .training(train_batch_size_per_learner=192, num_epochs=2, lr=5e-4)
     )
 
 

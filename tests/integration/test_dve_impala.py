@@ -7,29 +7,10 @@ import math
 import pytest
 import torch
 
-from dve_rllib import DVEIMPALAConfig
-from dve_rllib.algorithms.dve_learner import DVE_CC_ACTIVE, DVE_CC_LOSS, DVE_CONFUSION
-from tests.integration.small import COINRUN_LEVELS, SMALL_MODEL
+from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS, DVE_CONFUSION
+from tests.integration.small import tiny_dveimpala_config
 
 pytestmark = pytest.mark.slow
-
-
-def impala_config(**dve) -> DVEIMPALAConfig:
-    return (
-        DVEIMPALAConfig()
-        .environment("procgen", env_config=COINRUN_LEVELS)
-        .env_runners(
-            num_env_runners=1,
-            num_envs_per_env_runner=2,
-            rollout_fragment_length=16,
-            gym_env_vectorize_mode="vector_entry_point",
-        )
-        .learners(num_learners=0)
-        .training(train_batch_size_per_learner=64, lr=1e-4, entropy_coeff=0.01, vf_loss_coeff=0.5)
-        .rl_module(model_config=SMALL_MODEL)
-        .debugging(seed=5)
-        .dve(**dve)
-    )
 
 
 def learner_weights(algo) -> dict[str, torch.Tensor]:
@@ -44,11 +25,20 @@ def learner_weights(algo) -> dict[str, torch.Tensor]:
 
 
 def test_impala_iterations_with_the_dve_critic_and_l_cc_on(ray_session):
-    algo = impala_config(value_head="dve", num_heads=3, cc_schedule="always").build_algo()
+    config = (
+        tiny_dveimpala_config(
+            seed=5, dve_value_head="dve", dve_num_heads=3, dve_cc_schedule="always"
+        )
+        .training(lr=1e-4, entropy_coeff=0.01, vf_loss_coeff=0.5)
+        # IMPALA's default iteration lasts at least 10 s; 3 iterations need no more than 2 s each
+        # (the loop below goes on until a learner update is reported).
+        .reporting(min_time_s_per_iteration=2)
+    )
+    algo = config.build_algo()
     try:
         before = learner_weights(algo)
         results, learner = [], {}
-        for _ in range(12):
+        for _ in range(60):
             results.append(algo.train())
             learner = results[-1].get("learners", {}).get("default_policy", {})
             if DVE_CC_LOSS in learner and len(results) >= 3:

@@ -5,31 +5,15 @@ import math
 import pytest
 import torch
 
-from dve_rllib import DVEPPOConfig
-from tests.integration.small import COINRUN_LEVELS
+from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
-TRAIN_LEVELS = COINRUN_LEVELS
 
-
-def tiny_config(**dve) -> DVEPPOConfig:
-    """2 env runners x 2 envs, 128-step batches, the real IMPALA CNN-LSTM module."""
-    return (
-        DVEPPOConfig()
-        .environment("procgen", env_config=TRAIN_LEVELS)
-        .env_runners(
-            num_env_runners=2,
-            num_envs_per_env_runner=2,
-            rollout_fragment_length=32,
-            gym_env_vectorize_mode="vector_entry_point",
-        )
-        .learners(num_learners=0)
-        .training(train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1, lr=5e-4)
-        .rl_module(model_config={"max_seq_len": 16})
-        .debugging(seed=7)
-        .dve(**dve)
-    )
+def tiny_config(model_config=None, **dve_options):
+    """2 env runners x 2 envs, 128-step batches, the small CNN-LSTM unless ``model_config``."""
+    config = tiny_dveppo_config(seed=7, model_config=model_config, **dve_options)
+    return config.env_runners(num_env_runners=2).training(lr=5e-4)
 
 
 def _module_weights(algo):
@@ -38,7 +22,9 @@ def _module_weights(algo):
 
 
 def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
-    algo = tiny_config(value_head="scalar", cc_schedule="off").build_algo()
+    # The real IMPALA CNN-LSTM module, at its default size.
+    config = tiny_config({"max_seq_len": 16}, dve_value_head="scalar", dve_cc_schedule="off")
+    algo = config.build_algo()
     try:
         before = _module_weights(algo)
         results = [algo.train() for _ in range(2)]
@@ -74,7 +60,7 @@ def _reward_normalization_stats(algo, remote=False):
 def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session, tmp_path):
     # Reward normalisation on, with its statistics merged from 2 env runners.
     config = tiny_config(
-        value_head="dve", num_heads=3, cc_schedule="after", cc_after_env_steps=200
+        dve_value_head="dve", dve_num_heads=3, dve_cc_schedule="after", dve_cc_after_env_steps=200
     ).training(reward_normalization=True)
     algo = config.build_algo()
     try:
@@ -128,7 +114,7 @@ def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session
 
 
 def test_always_schedule_trains_with_cc_on_from_the_first_update(ray_session):
-    algo = tiny_config(value_head="dve", num_heads=2, cc_schedule="always").build_algo()
+    algo = tiny_config(dve_value_head="dve", dve_num_heads=2, dve_cc_schedule="always").build_algo()
     try:
         result = algo.train()
     finally:

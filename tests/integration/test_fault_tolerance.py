@@ -27,8 +27,7 @@ import ray
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from dve_rllib.ray_local import LOOPBACK
-from tests.integration.small import SMALL_MODEL
-from tests.integration.test_dveppo_training import tiny_config
+from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
@@ -36,8 +35,8 @@ pytestmark = pytest.mark.slow
 def fault_tolerant_config():
     """Two remote env runners of 1 CPU each that RLlib restarts when they fail."""
     return (
-        tiny_config(value_head="dve", num_heads=2, cc_schedule="always")
-        .rl_module(model_config=SMALL_MODEL)
+        tiny_dveppo_config(seed=7, dve_value_head="dve", dve_num_heads=2, dve_cc_schedule="always")
+        .training(lr=5e-4)
         .env_runners(num_env_runners=2, num_cpus_per_env_runner=1, sample_timeout_s=60)
         .fault_tolerance(
             restart_failed_env_runners=True,

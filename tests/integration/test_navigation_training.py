@@ -18,6 +18,7 @@ import warnings
 import pytest
 
 from dve_rllib.envs.navigation.rllib_callbacks import RESULTS_KEY
+from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
@@ -33,8 +34,6 @@ METRIC_NAMES = ("success", "spl", "total_reward", "episode_length")
 
 
 def navigation_config(cache_dir):
-    from dve_rllib import DVEPPOConfig
-
     env_config = {
         "backend": "miniworld",
         "frame_width": 32,
@@ -45,15 +44,19 @@ def navigation_config(cache_dir):
         "seed": 0,
     }
     config = (
-        DVEPPOConfig()
-        .environment("navigation", env_config=env_config)
-        .env_runners(num_env_runners=0, num_envs_per_env_runner=1, rollout_fragment_length=64)
+        tiny_dveppo_config(
+            seed=0,
+            env="navigation",
+            env_config=env_config,
+            model_config=SMALL_NAVIGATION_MODEL,
+            dve_value_head="dve",
+            dve_num_heads=2,
+            dve_cc_schedule="always",
+        )
+        .env_runners(num_envs_per_env_runner=1, rollout_fragment_length=64)
         # 64 steps of episodes of at most 30 (the train split's limit): >= 2 end per iteration.
-        .training(train_batch_size_per_learner=64, minibatch_size=32, num_epochs=1)
-        .rl_module(model_config=SMALL_NAVIGATION_MODEL)
+        .training(train_batch_size_per_learner=64, minibatch_size=32)
         .reporting(metrics_num_episodes_for_smoothing=5)
-        .debugging(seed=0)
-        .dve(value_head="dve", num_heads=2, cc_schedule="always")
     )
     # The keys as an experiment YAML spells them (callbacks as a dotted path).
     config.update_from_dict(

@@ -1,7 +1,9 @@
 """`rllib train file X.yaml --resume` after the driver was killed with SIGKILL.
 
 A real `rllib train` runs a tiny DVEPPO experiment on the session's cluster
-and is killed once Tune's experiment state records its second checkpoint;
+and is killed once Tune's experiment state records its second checkpoint,
+while its trial is held before its third iteration ends (HeldDVEPPO,
+tests/integration/held_rllib.py), so the kill never races the run's end;
 `--resume` must then continue that trial from the checkpoint: the lifetime
 env-step count, the optimizer state (Adam's step count) and the L_CC switch
 go on from there, and the saved stop condition ends it. A copy of the killed
@@ -32,7 +34,7 @@ BATCH = 128
 SPEC = {
     NAME: {
         "env": "procgen",
-        "run": "DVEPPO",
+        "run": "HeldDVEPPO",
         "stop": {"training_iteration": STOP_ITERATION},
         "checkpoint_config": {"checkpoint_frequency": 1},
         "config": {
@@ -61,16 +63,23 @@ SPEC = {
     }
 }
 
+# The trial waits before it returns iteration HOLD_AT while the hold file
+# exists: iterations 1 and 2 (checkpoint_000000 and _000001) are saved, the
+# stop condition (iteration 4) cannot be reached before the kill.
+HOLD_AT = 3
 # Tune saves its experiment state (which checkpoint each trial resumes from)
-# at most every 10 s by default; every 2 s here, so that the kill lands soon
-# after the second checkpoint is recorded, not at a random older one. Not at
-# every step ("0"): Tune rewrites the file in place, and a kill in the middle
-# of a rewrite (likely when it rewrites all the time) leaves it empty.
-ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "2"}
+# at most every 10 s by default; every 2 s here, so that the held run records
+# its second checkpoint soon. Not at every step ("0"): Tune rewrites the file
+# in place, and a kill in the middle of a rewrite leaves it empty.
+ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "2", "DVE_TEST_HOLD_AT": str(HOLD_AT)}
 
 
 def command(*args: str, cluster) -> list[str]:
-    return [sys.executable, "-m", "dve_rllib.cli.main", *args, "--ray-address", cluster.address]
+    """`rllib ARGS` with HeldDVEPPO registered (it holds only while the hold file exists)."""
+    return [
+        sys.executable, "-m", "tests.integration.held_rllib", *args,
+        "--ray-address", cluster.address,
+    ]  # fmt: skip
 
 
 def recorded_checkpoint(experiment: Path) -> tuple[str, Path | None]:
@@ -137,6 +146,11 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     storage = tmp_path / "results"
     experiment = storage / NAME
     train = ["train", "file", str(path), "--storage-path", str(storage)]
+    hold_file = tmp_path / "hold"
+    hold_file.touch()
+    held_env = {**ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
+    # The later runs name a hold file that does not exist: they are never held.
+    env = {**ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")}
 
     with (tmp_path / "first.out").open("w") as out:
         driver = subprocess.Popen(
@@ -144,7 +158,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
             stdout=out,
             stderr=subprocess.STDOUT,
             cwd=REPO,
-            env=ENV,
+            env=held_env,
             start_new_session=True,  # its own process group, killed whole
         )
         try:
@@ -152,6 +166,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
         finally:
             os.killpg(driver.pid, signal.SIGKILL)
             driver.wait(timeout=30)
+            hold_file.unlink()  # a held trial actor that outlived the kill lets go
     assert driver.returncode == -signal.SIGKILL
     wait_until_all_cpus_are_free(timeout=60)
 
@@ -159,9 +174,10 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     assert status != "TERMINATED" and checkpoint is not None
     trial = checkpoint.parent
     before = rows_by_iteration(trial)
-    # checkpoint_frequency 1: checkpoint_00000N holds iteration N + 1.
+    # checkpoint_frequency 1: checkpoint_00000N holds iteration N + 1. Held
+    # before iteration 3 returns, the run had saved exactly two checkpoints.
     resumed_from = int(checkpoint.name.removeprefix("checkpoint_")) + 1
-    assert 2 <= resumed_from < STOP_ITERATION, "killed too late to resume anything"
+    assert resumed_from == HOLD_AT - 1, checkpoint
     at_checkpoint = before[resumed_from]
     switch_step = at_checkpoint["dve"]["cc_switch_env_step"]
     assert at_checkpoint["dve"]["cc_active"] == 1.0 and switch_step >= 200
@@ -176,7 +192,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     refused = subprocess.run(
         command("train", "file", str(path), "--storage-path", str(broken_storage), "--resume",
                 cluster=ray_session),
-        capture_output=True, text=True, timeout=120, cwd=REPO,
+        capture_output=True, text=True, timeout=120, cwd=REPO, env=env,
     )  # fmt: skip
     assert refused.returncode == 2, refused.stderr[-3000:]
     [line] = refused.stderr.strip().splitlines()
@@ -185,7 +201,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     # --stop/--config cannot change a saved experiment.
     with_stop = subprocess.run(
         command(*train, "--resume", "--stop", '{"training_iteration": 9}', cluster=ray_session),
-        capture_output=True, text=True, timeout=120, cwd=REPO,
+        capture_output=True, text=True, timeout=120, cwd=REPO, env=env,
     )  # fmt: skip
     assert with_stop.returncode == 2
     assert "--resume continues the saved experiments" in with_stop.stderr
@@ -193,7 +209,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
 
     resumed = subprocess.run(
         command(*train, "--resume", cluster=ray_session),
-        capture_output=True, text=True, timeout=300, cwd=REPO, env=ENV,
+        capture_output=True, text=True, timeout=300, cwd=REPO, env=env,
     )  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert f'resuming {experiment} (stop: {{"training_iteration": {STOP_ITERATION}}})' in (

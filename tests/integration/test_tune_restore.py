@@ -11,7 +11,7 @@ import pytest
 from ray import tune
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from tests.integration.test_dveppo_training import tiny_config
+from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
@@ -34,7 +34,13 @@ def test_switch_and_its_step_survive_a_tune_restore(ray_session, tmp_path):
         pass
 
     Callback.marker = marker
-    config = tiny_config(value_head="dve", num_heads=2, cc_schedule="after", cc_after_env_steps=200)
+    config = tiny_dveppo_config(
+        seed=7,
+        dve_value_head="dve",
+        dve_num_heads=2,
+        dve_cc_schedule="after",
+        dve_cc_after_env_steps=200,
+    ).training(lr=5e-4)
     # Under Tune the trial itself takes a CPU: one env runner keeps it within 2.
     config = config.callbacks(Callback).env_runners(num_env_runners=1)
     tuner = tune.Tuner(

@@ -42,12 +42,11 @@ FRAMES = gym.spaces.Dict(
 SMALL = {"lstm_cell_size": 32, "cnn_channels": (4, 8, 8)}
 
 
-def make_module(obs_space=FEATURES, inference_only=False, **model_config):
+def make_module(obs_space=FEATURES, **model_config):
     torch.manual_seed(0)
     return ActorCriticRLModule(
         observation_space=obs_space,
         action_space=ACTIONS,
-        inference_only=inference_only,
         model_config={**SMALL, **model_config},
     )
 
@@ -89,7 +88,7 @@ def slice_batch(batch, start, stop, state):
 
 @pytest.mark.parametrize("obs_space", [FEATURES, FRAMES], ids=["features", "frames"])
 def test_train_forward_shapes(obs_space):
-    module = make_module(obs_space, value_head="dve", num_value_heads=3)
+    module = make_module(obs_space, dve_value_head="dve", dve_num_heads=3)
     assert isinstance(module._encoder, NavigationEncoder)  # "auto" picked it
     assert (module._encoder.frames is None) == (obs_space is FEATURES)
     out = module.forward_train(make_batch(module, 3, 4))
@@ -106,7 +105,7 @@ def test_train_forward_shapes(obs_space):
 
 @pytest.mark.parametrize("value_head, num_heads", [("scalar", 1), ("dve", 4)])
 def test_critic_scalar_and_dve(value_head, num_heads):
-    module = make_module(value_head=value_head, num_value_heads=4)
+    module = make_module(dve_value_head=value_head, dve_num_heads=4)
     assert module._value_head.num_heads == num_heads
     out = module.forward_train(make_batch(module, 2, 3))
     alpha, mu = out[DVEColumns.ALPHA], out[DVEColumns.MU]
@@ -129,7 +128,7 @@ def test_initial_prev_probs_are_zeros_and_state_out_is_softmax_of_logits():
 
 
 def test_prev_probs_feed_the_next_step_and_carry_across_sequences():
-    module = make_module(nav_dropout=0.0, value_head="dve")
+    module = make_module(nav_dropout=0.0, dve_value_head="dve")
     whole = make_batch(module, 2, 5, seed=1)
     # Step by step, as an env runner samples (T = 1, STATE_OUT -> STATE_IN).
     state, stepped = whole[Columns.STATE_IN], []
@@ -176,7 +175,7 @@ def test_uint8_frames_are_scaled_inside():
 
 
 def test_padded_steps_skip_the_visual_convs_without_changing_valid_outputs():
-    module = make_module(nav_dropout=0.0, value_head="dve")
+    module = make_module(nav_dropout=0.0, dve_value_head="dve")
     batch = make_batch(module, 3, 5, seed=4)
     seq_lens = torch.tensor([5, 2, 3])
     padded = dict(batch, **{Columns.SEQ_LENS: seq_lens})
@@ -194,7 +193,7 @@ def test_padded_steps_skip_the_visual_convs_without_changing_valid_outputs():
 
 
 def test_dropout_off_when_sampling_and_for_bootstrap_values_on_in_training():
-    module = make_module(nav_dropout=0.5, value_head="dve")
+    module = make_module(nav_dropout=0.5, dve_value_head="dve")
     batch = make_batch(module, 2, 3)
     explore = [module.forward_exploration(batch)[Columns.ACTION_DIST_INPUTS] for _ in range(2)]
     torch.testing.assert_close(explore[0], explore[1])
@@ -209,27 +208,8 @@ def test_dropout_off_when_sampling_and_for_bootstrap_values_on_in_training():
     torch.testing.assert_close(eval_logits, explore[0])
 
 
-def test_inference_only_copy_has_no_critic_and_loads_learner_weights():
-    learner_module = make_module(value_head="dve")
-    runner_module = make_module(inference_only=True, value_head="dve")
-    assert not hasattr(runner_module, "_value_head")
-    state = learner_module.get_state(inference_only=True)
-    assert not any(key.startswith("_value_head") for key in state)
-    runner_module.set_state(state)
-    batch = make_batch(learner_module, 2, 1)
-    learner_out = learner_module.forward_exploration(batch)
-    runner_out = runner_module.forward_exploration(batch)
-    for key in ("h", "prev_probs"):
-        torch.testing.assert_close(
-            runner_out[Columns.STATE_OUT][key], learner_out[Columns.STATE_OUT][key]
-        )
-    torch.testing.assert_close(
-        runner_out[Columns.ACTION_DIST_INPUTS], learner_out[Columns.ACTION_DIST_INPUTS]
-    )
-
-
 def test_gradients_reach_every_embedding():
-    module = make_module(FRAMES, value_head="dve")
+    module = make_module(FRAMES, dve_value_head="dve")
     out = module.forward_train(make_batch(module, 2, 3))
     values = module.compute_values({}, embeddings=out[Columns.EMBEDDINGS])
     (out[Columns.ACTION_DIST_INPUTS].sum() + values.sum()).backward()
@@ -246,7 +226,7 @@ def test_gradients_reach_every_embedding():
 
 
 def test_parameter_count_of_savn_configuration():
-    module = make_module(lstm_cell_size=512, value_head="scalar")
+    module = make_module(lstm_cell_size=512, dve_value_head="scalar")
     conv1 = 512 * 64 + 64
     glove = 300 * 64 + 64
     action = 6 * 10 + 10
@@ -257,7 +237,7 @@ def test_parameter_count_of_savn_configuration():
     assert expected == 7_539_853
     assert sum(p.numel() for p in module.parameters()) == expected
     assert sum(p.numel() for p in module._encoder.parameters()) == 61_062
-    dve = make_module(lstm_cell_size=512, value_head="dve", num_value_heads=3)
+    dve = make_module(lstm_cell_size=512, dve_value_head="dve", dve_num_heads=3)
     extra = 2 * (512 * 3 + 3) - critic  # mu and alpha layers instead of one scalar layer
     assert sum(p.numel() for p in dve.parameters()) == expected + extra
 
@@ -302,7 +282,7 @@ def test_module_on_navigation_env_observations(tmp_path):
         module = ActorCriticRLModule(
             observation_space=env.observation_space,
             action_space=env.action_space,
-            model_config={"lstm_cell_size": 512, "value_head": "dve", "num_value_heads": 3},
+            model_config={"lstm_cell_size": 512, "dve_value_head": "dve", "dve_num_heads": 3},
         )
         assert isinstance(module._encoder, NavigationEncoder)
         obs, _ = env.reset(seed=0)

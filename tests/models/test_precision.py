@@ -79,7 +79,7 @@ def test_a_bfloat16_cnn_gives_nearly_the_float32_gradient():
                 "cnn_channels": (8, 16),
                 "cnn_out_dim": 32,
                 "lstm_cell_size": 32,
-                "value_head": "dve",
+                "dve_value_head": "dve",
                 "cnn_compute_dtype": dtype,
             },
         )

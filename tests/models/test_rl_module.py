@@ -36,7 +36,7 @@ def frames_batch(module, batch_size, seq_len, seed=0, state=None):
 
 @pytest.mark.parametrize("value_head, num_heads", [("scalar", 1), ("dve", 3)])
 def test_train_forward_shapes(value_head, num_heads):
-    module = make_module(value_head=value_head, num_value_heads=3)
+    module = make_module(dve_value_head=value_head, dve_num_heads=3)
     out = module.forward_train(frames_batch(module, 4, 6))
     assert out[Columns.ACTION_DIST_INPUTS].shape == (4, 6, 15)
     assert out[DVEColumns.ALPHA].shape == (4, 6, num_heads)
@@ -48,7 +48,7 @@ def test_train_forward_shapes(value_head, num_heads):
 
 
 def test_lstm_state_carries_across_sequence_boundaries():
-    module = make_module(value_head="dve")
+    module = make_module(dve_value_head="dve")
     whole = frames_batch(module, 2, 8, seed=3)
     first = {Columns.OBS: whole[Columns.OBS][:, :5], Columns.STATE_IN: whole[Columns.STATE_IN]}
     out_first = module.forward_train(first)
@@ -74,7 +74,7 @@ def test_lstm_state_carries_across_sequence_boundaries():
 
 
 def test_padded_steps_skip_the_cnn_without_changing_valid_outputs():
-    module = make_module(value_head="dve")
+    module = make_module(dve_value_head="dve")
     batch = frames_batch(module, 3, 6, seed=5)
     seq_lens = torch.tensor([6, 2, 4])
     padded = dict(batch, **{Columns.SEQ_LENS: seq_lens})
@@ -91,7 +91,7 @@ def test_padded_steps_skip_the_cnn_without_changing_valid_outputs():
 
 
 def test_compute_values_without_embeddings_builds_no_graph():
-    module = make_module(value_head="dve")
+    module = make_module(dve_value_head="dve")
     batch = frames_batch(module, 2, 3)
     assert not module.compute_values(batch).requires_grad
     out = module.forward_train(batch)
@@ -101,7 +101,7 @@ def test_compute_values_without_embeddings_builds_no_graph():
 
 
 def test_uint8_frames_are_scaled_inside():
-    module = make_module(value_head="scalar")
+    module = make_module(dve_value_head="scalar")
     batch = frames_batch(module, 2, 3)
     as_float = dict(batch, **{Columns.OBS: batch[Columns.OBS].float() / 255.0})
     torch.testing.assert_close(
@@ -110,29 +110,18 @@ def test_uint8_frames_are_scaled_inside():
     )
 
 
-def test_inference_only_copy_has_no_critic_and_loads_learner_weights():
-    learner_module = make_module(value_head="dve")
-    runner_module = make_module(inference_only=True, value_head="dve")
-    assert not hasattr(runner_module, "_value_head")
-    state = learner_module.get_state(inference_only=True)
-    assert not any(key.startswith("_value_head") for key in state)
-    runner_module.set_state(state)
-    batch = frames_batch(learner_module, 2, 1)
-    torch.testing.assert_close(
-        runner_module.forward_exploration(batch)[Columns.ACTION_DIST_INPUTS],
-        learner_module.forward_exploration(batch)[Columns.ACTION_DIST_INPUTS],
-    )
+# The inference-only copy (both encoders): tests/models/test_inference_only.py.
 
 
 def test_mu_input_cnn_reads_encoder_features():
-    module = make_module(value_head="dve", mu_input="cnn", num_value_heads=2)
+    module = make_module(dve_value_head="dve", dve_mu_input="cnn", dve_num_heads=2)
     assert module._value_head.mu.in_features == 32  # cnn_out_dim, not the LSTM size 16
     out = module.forward_train(frames_batch(module, 2, 3))
     assert out[DVEColumns.MU].shape == (2, 3, 2)
 
 
 def test_mlp_encoder_without_lstm_for_vectors():
-    module = make_module(obs_space=VECTORS, use_lstm=False, value_head="dve", mlp_hiddens=(8,))
+    module = make_module(obs_space=VECTORS, use_lstm=False, dve_value_head="dve", mlp_hiddens=(8,))
     assert module.get_initial_state() == {}
     assert not module.is_stateful()
     out = module.forward_train({Columns.OBS: torch.randn(7, 5)})
@@ -149,12 +138,15 @@ def test_model_config_defaults_are_exposed_for_rllib_connectors():
 @pytest.mark.parametrize(
     "model_config, message",
     [
-        ({"value_head": "gmm"}, "value_head"),
-        ({"num_value_heads": 0}, "num_value_heads"),
-        ({"mu_input": "state"}, "mu_input"),
+        ({"dve_value_head": "gmm"}, "dve_value_head"),
+        ({"dve_num_heads": 0}, "dve_num_heads"),
+        ({"dve_mu_input": "state"}, "dve_mu_input"),
         ({"encoder": "resnet"}, "encoder"),
         ({"cnn_compute_dtype": "float16"}, "cnn_compute_dtype"),
-        ({"values_in_rollout": "yes"}, "values_in_rollout"),
+        ({"values_from_rollout": "yes"}, "values_from_rollout"),
+        # The old names are still read, so their bad values are refused too.
+        ({"num_value_heads": 0}, "dve_num_heads"),
+        ({"value_head": "gmm"}, "dve_value_head"),
         ({"value_pass_chunk_frames": 0}, "value_pass_chunk_frames"),
     ],
 )
@@ -164,8 +156,8 @@ def test_bad_model_config_is_refused(model_config, message):
 
 
 def test_bfloat16_cnn_is_close_to_float32():
-    reference = make_module(value_head="dve", cnn_compute_dtype="float32")
-    mixed = make_module(value_head="dve", cnn_compute_dtype="bfloat16")
+    reference = make_module(dve_value_head="dve", cnn_compute_dtype="float32")
+    mixed = make_module(dve_value_head="dve", cnn_compute_dtype="bfloat16")
     mixed.load_state_dict(reference.state_dict())
     batch = frames_batch(reference, 2, 3)
     out_ref = reference.forward_train(batch)
@@ -184,9 +176,11 @@ def test_bfloat16_cnn_is_close_to_float32():
 def test_a_chunked_value_pass_gives_the_values_of_one_pass():
     # float32: bfloat16 kernels may round differently for other batch sizes.
     whole = make_module(
-        value_head="dve", value_pass_chunk_frames=10_000, cnn_compute_dtype="float32"
+        dve_value_head="dve", value_pass_chunk_frames=10_000, cnn_compute_dtype="float32"
     )
-    chunked = make_module(value_head="dve", value_pass_chunk_frames=6, cnn_compute_dtype="float32")
+    chunked = make_module(
+        dve_value_head="dve", value_pass_chunk_frames=6, cnn_compute_dtype="float32"
+    )
     chunked.load_state_dict(whole.state_dict())
     batch = frames_batch(whole, 5, 3)
     batch[Columns.SEQ_LENS] = torch.tensor([3, 1, 2, 3, 3])
@@ -195,15 +189,38 @@ def test_a_chunked_value_pass_gives_the_values_of_one_pass():
     torch.testing.assert_close(chunked.compute_values(batch), whole.compute_values(batch))
 
 
-def test_values_in_rollout_keeps_the_critic_on_env_runners_and_returns_v():
-    learner_module = make_module(value_head="dve", values_in_rollout=True)
-    runner_module = make_module(value_head="dve", values_in_rollout=True, inference_only=True)
+def test_values_from_rollout_keeps_the_critic_on_env_runners_and_returns_v():
+    learner_module = make_module(dve_value_head="dve", values_from_rollout=True)
+    runner_module = make_module(dve_value_head="dve", values_from_rollout=True, inference_only=True)
     runner_module.set_state(learner_module.get_state(inference_only=True))
     batch = frames_batch(runner_module, 3, 1)
     out = runner_module.forward_exploration(batch)
     torch.testing.assert_close(out[Columns.VF_PREDS], learner_module.compute_values(batch))
     assert Columns.STATE_OUT in out and not out[Columns.VF_PREDS].requires_grad
     # Without the option the env runners drop the critic and return no values.
-    plain = make_module(value_head="dve", inference_only=True)
+    plain = make_module(dve_value_head="dve", inference_only=True)
     assert not hasattr(plain, "_value_head")
     assert Columns.VF_PREDS not in plain.forward_exploration(batch)
+
+
+def test_old_model_config_keys_are_still_read():
+    # A checkpoint saved before the rename carries the old keys.
+    old = make_module(value_head="dve", num_value_heads=2, mu_input="cnn", values_in_rollout=True)
+    new = make_module(
+        dve_value_head="dve", dve_num_heads=2, dve_mu_input="cnn", values_from_rollout=True
+    )
+    assert old.model_config == new.model_config
+    assert old._value_head.num_heads == 2 and old._value_head.mu.in_features == 32
+    assert "num_value_heads" not in old.model_config
+    # The new name wins over the old one.
+    both = make_module(dve_value_head="dve", dve_num_heads=4, num_value_heads=2)
+    assert both._value_head.num_heads == 4
+
+
+def test_module_defaults_come_from_the_options_table():
+    from dve_rllib.options import MODULE_DEFAULTS
+
+    module = make_module()
+    for key, value in MODULE_DEFAULTS.items():
+        assert module.model_config[key] == value
+    assert module._value_head.num_heads == 1  # the scalar critic of the baseline

@@ -7,21 +7,9 @@
 Controller is needed: never when ``controller_factory`` is given, so the
 tests run against a fake Controller without ai2thor installed.
 
-The build
----------
-AI2-THOR runs a Unity build that ai2thor downloads into
-``~/.ai2thor/releases/thor-<Platform>-<commit>/`` (with its
-``metadata.json``). ai2thor's ``Controller.find_build`` counts a build as
-present only if that directory exists; otherwise it asks the network and,
-offline, fails with a misleading "Invalid commit_id ... no build exists".
-So before a Controller is made, ``check_build`` looks on disk only: either
-``local_executable_path`` is an executable file (ai2thor then skips the
-lookup), or the releases directory holds a ``thor-<platform>-<commit>``
-directory with a ``metadata.json`` (the pinned ``commit_id`` if given;
-otherwise the installed ai2thor's own commit if present, else the newest
-such directory, whose commit is then passed to the Controller so that it
-does not look further). If neither is there, ``MissingBuildError`` says
-what is missing and the two ways to provide it.
+Before a Controller is made, ``check_build`` looks for AI2-THOR's Unity
+build on disk only (ai2thor would otherwise ask the network); how, and the
+``MissingBuildError`` that says what is missing, are in ``ai2thor_build``.
 
 Scenes
 ------
@@ -108,7 +96,6 @@ import hashlib
 import importlib
 import json
 import logging
-import os
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -117,7 +104,17 @@ from typing import Any
 
 import numpy as np
 
+from dve_rllib.checks import is_int, resolve_options
 from dve_rllib.envs.navigation import task
+from dve_rllib.envs.navigation.ai2thor_build import (
+    INSTALL_HINT,
+    MissingBuildError,
+    ai2thor_controller,
+    ai2thor_installed,
+    find_build,
+    import_ai2thor,
+    releases_dir,
+)
 from dve_rllib.envs.navigation.lattice import (
     GRID_SIZE,
     HORIZONS,
@@ -149,7 +146,6 @@ logger = logging.getLogger(__name__)
 
 PLATFORMS = ("CloudRendering", "Linux64")
 ROTATE_STEP_DEGREES = 45
-INSTALL_HINT = 'pip install -e ".[thor]"'
 DEFAULT_CONFIG: dict[str, Any] = {
     "platform": "CloudRendering",
     "x_display": None,
@@ -169,31 +165,21 @@ DEFAULT_CONFIG: dict[str, Any] = {
 _BUILD_VERSION = 1
 
 
-class MissingBuildError(RuntimeError):
-    """No AI2-THOR build on this machine (see ``check_build``)."""
-
-
 # --------------------------------------------------------------------- config
 
 
 def _resolve_config(config: Mapping[str, Any] | None, strict: bool = True) -> dict[str, Any]:
-    config = dict(config or {})
-    unknown = sorted(set(config) - set(DEFAULT_CONFIG))
-    if not strict:
-        # The NavigationEnv hands over its whole config (backend, split, seed, ...).
-        config = {k: v for k, v in config.items() if k in DEFAULT_CONFIG}
-    elif unknown:
-        raise ValueError(f"config keys {unknown}: allowed are {', '.join(DEFAULT_CONFIG)}")
-    resolved = {**DEFAULT_CONFIG, **config}
+    # Not strict: the NavigationEnv hands over its whole config (backend, split, seed, ...).
+    resolved = resolve_options(config, DEFAULT_CONFIG, unknown="raise" if strict else "drop")
     if resolved["platform"] not in PLATFORMS:
         raise ValueError(f"platform {resolved['platform']!r}: allowed are {', '.join(PLATFORMS)}")
     for key in ("frame_width", "frame_height"):
         value = resolved[key]
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 8:
+        if not is_int(value) or value < 8:
             raise ValueError(f"{key} {value!r}: allowed are integers >= 8")
         resolved[key] = int(value)
     size = resolved["frame_cache_size"]
-    if not isinstance(size, (int, np.integer)) or isinstance(size, bool) or size < 0:
+    if not is_int(size) or size < 0:
         raise ValueError(f"frame_cache_size {size!r}: allowed are integers >= 0")
     if not float(resolved["visibility_distance"]) > 0:
         raise ValueError(
@@ -247,141 +233,14 @@ def _resolve_factory(factory: Callable[..., Any] | str) -> Callable[..., Any]:
 # --------------------------------------------------------------------- the build
 
 
-def releases_dir() -> Path:
-    """Where ai2thor keeps its builds: ``~/.ai2thor/releases`` (``~`` from $HOME, as ai2thor)."""
-    return Path(os.path.expanduser("~")) / ".ai2thor" / "releases"
-
-
-def _installed_commit_id() -> str | None:
-    """The build commit the installed ai2thor package asks for, None if it is not installed."""
-    try:
-        from ai2thor import _builds
-    except ImportError:
-        return None
-    return getattr(_builds, "COMMIT_ID", None)
-
-
-def _ai2thor_installed() -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec("ai2thor") is not None
-    except (ImportError, ValueError):
-        return False
-
-
-def _release_dirs(platform: str, releases: Path) -> dict[str, Path]:
-    """commit -> directory of the complete ``thor-<platform>-<commit>`` releases."""
-    prefix = f"thor-{platform}-"
-    if not releases.is_dir():
-        return {}
-    return {
-        path.name[len(prefix) :]: path
-        for path in releases.iterdir()
-        if path.name.startswith(prefix)
-        and len(path.name) > len(prefix)
-        and path.is_dir()
-        and (path / "metadata.json").is_file()
-    }
-
-
-def _missing_build_message(config: Mapping[str, Any], problem: str) -> str:
-    platform = config["platform"]
-    commit = config["commit_id"] or "<commit>"
-    releases = releases_dir()
-    release = f"thor-{platform}-{commit}"
-    download = (
-        'python -c "import ai2thor.controller, ai2thor.platform; ai2thor.controller.Controller('
-        f'platform=ai2thor.platform.{platform}, download_only=True)"'
-    )
-    return (
-        f"AI2-THOR cannot start: {problem}.\n"
-        "(ai2thor would otherwise ask the network for the build and, offline, fail with a "
-        "misleading 'Invalid commit_id ... no build exists'.)\n"
-        "Provide the Unity build in one of two ways:\n"
-        f"  1. a release directory {release}/ with its metadata.json under "
-        f"~/.ai2thor/releases ({releases}): run {download} on a machine with network access "
-        f"and the same ai2thor version, then copy its ~/.ai2thor/releases/{release} here;\n"
-        "  2. or the config key local_executable_path: the path of an AI2-THOR executable "
-        f"(in a release, {release}/{release})."
-    )
-
-
 def check_build(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The Controller's build arguments, from what is on disk; MissingBuildError if none is.
 
     Returns ``{"local_executable_path": path}`` or ``{"platform": name,
-    "commit_id": commit}`` (a commit passed to ai2thor so that its
-    ``find_build`` finds the directory without the network). Never uses the
-    network; ValueError for Linux64 without an X display.
+    "commit_id": commit}`` (see ``ai2thor_build.find_build``). Never uses
+    the network; ValueError for a bad config or Linux64 without an X display.
     """
-    config = _resolve_config(config, strict=False)
-    executable = config["local_executable_path"]
-    if executable is not None:
-        path = Path(os.path.expanduser(str(executable)))
-        if not path.is_file() or not os.access(path, os.X_OK):
-            state = "is not executable" if path.is_file() else "does not exist"
-            raise MissingBuildError(
-                _missing_build_message(config, f"local_executable_path {str(executable)!r} {state}")
-            )
-        return {"local_executable_path": str(path)}
-    platform = config["platform"]
-    if platform == "Linux64" and not (config["x_display"] or os.environ.get("DISPLAY")):
-        raise ValueError(
-            "platform 'Linux64' renders through an X display, but x_display is None and "
-            "$DISPLAY is unset; set x_display (e.g. ':0') or use platform 'CloudRendering'"
-        )
-    releases = releases_dir()
-    found = _release_dirs(platform, releases)
-    pinned = config["commit_id"]
-    if pinned is not None:
-        if pinned in found:
-            return {"platform": platform, "commit_id": pinned}
-        problem = (
-            f"no release directory thor-{platform}-{pinned} with a metadata.json under "
-            f"{releases} (commit_id {pinned!r} is pinned; present for platform {platform!r}: "
-            f"{sorted(found) or 'none'})"
-        )
-        raise MissingBuildError(_missing_build_message(config, problem))
-    if not found:
-        problem = (
-            f"no release directory thor-{platform}-<commit> with a metadata.json under "
-            f"{releases} for platform {platform!r}"
-        )
-        raise MissingBuildError(_missing_build_message(config, problem))
-    installed = _installed_commit_id()
-    if installed in found:
-        return {"platform": platform, "commit_id": installed}
-    newest = max(found, key=lambda commit: found[commit].stat().st_mtime)
-    if installed is not None:
-        warnings.warn(
-            f"the installed ai2thor asks for build {installed}, which is not under {releases}; "
-            f"using the build of commit {newest} there instead (pin commit_id to choose)",
-            stacklevel=2,
-        )
-    return {"platform": platform, "commit_id": newest}
-
-
-def _import_ai2thor():
-    try:
-        import ai2thor.controller
-        import ai2thor.platform
-    except ImportError as error:
-        raise ImportError(
-            f"backend 'ai2thor' needs the ai2thor package (AI2-THOR 5.0.0), which cannot be "
-            f"imported ({error}); install it with {INSTALL_HINT} in the dve_rllib checkout "
-            "(or pass controller_factory)"
-        ) from None
-    return ai2thor.controller, ai2thor.platform
-
-
-def _ai2thor_controller(**kwargs):
-    """ai2thor's Controller, with ``platform`` given by name."""
-    controller_module, platform_module = _import_ai2thor()
-    name = kwargs.pop("platform", None)
-    if name is not None:
-        kwargs["platform"] = getattr(platform_module, name)
-    return controller_module.Controller(**kwargs)
+    return find_build(_resolve_config(config, strict=False))
 
 
 # --------------------------------------------------------------------- scenes
@@ -444,13 +303,13 @@ class AI2ThorBackend:
             try:
                 self.build = check_build(self.config)
             except MissingBuildError as error:
-                if not _ai2thor_installed():
+                if not ai2thor_installed():
                     raise MissingBuildError(
                         f"{error}\nAlso, the ai2thor package is not installed: {INSTALL_HINT}"
                     ) from None
                 raise
-            _import_ai2thor()  # a clear ImportError now rather than at the first scene
-            self._factory: Callable[..., Any] = _ai2thor_controller
+            import_ai2thor()  # a clear ImportError now rather than at the first scene
+            self._factory: Callable[..., Any] = ai2thor_controller
         else:
             self.build = {}
             self._factory = _resolve_factory(factory)

@@ -12,7 +12,7 @@ Done; at most 30 steps in training, 100 in evaluation (200 in living rooms).
 Config keys (a dict or RLlib's EnvContext), defaults in ``DEFAULT_CONFIG``:
 
 - ``backend``: "miniworld" (default: the embedded simulator, runs
-  anywhere), "savn_offline" (SAVN's offline data, ``savn_data.py``) or
+  anywhere), "savn_offline" (SAVN's offline data, ``savn_backend.py``) or
   "ai2thor" (the live simulator; each module's ``make_backend(config)``); the
   whole config goes to the backend, which reads its own keys (savn_offline:
   ``data_dir``, ``images_file_name``, ``episodes_dir``, ``feature_cache_size``).
@@ -75,7 +75,7 @@ A backend is any object with ``scene_names(split, room_type) -> list[str]``,
 ``load_scene(name) -> LatticeScene`` (cached by the backend) and
 ``observation_space() -> gym.Space``; optionally ``glove_path()`` (its
 default GloVe file or None), ``fixed_episodes(split, room_type)`` (a list
-of ``savn_data.SavnEpisode`` or None) and ``close()``. Backends are shared
+of ``savn_format.SavnEpisode`` or None) and ``close()``. Backends are shared
 by the envs of one process that have the same config (one copy of each
 scene per runner).
 """
@@ -95,6 +95,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dve_rllib.checks import resolve_options
 from dve_rllib.envs.navigation import metrics, task
 from dve_rllib.envs.navigation.lattice import ACTIONS, DONE, LatticeScene, shortest_path_length
 
@@ -105,7 +106,7 @@ SCENE_SAMPLING = ("savn", "partition")
 # Backend name -> the module whose make_backend(config) builds it (imported lazily:
 # MiniWorld, AI2-THOR and h5py cost nothing until used).
 BACKEND_MODULES: dict[str, str] = {
-    "savn_offline": "dve_rllib.envs.navigation.savn_data",
+    "savn_offline": "dve_rllib.envs.navigation.savn_backend",
     "miniworld": "dve_rllib.envs.navigation.miniworld_backend",
     "ai2thor": "dve_rllib.envs.navigation.ai2thor_backend",
 }
@@ -213,7 +214,8 @@ class NavigationEnv(gym.Env):
         config = {} if config is None else config
         self.worker_index = int(getattr(config, "worker_index", 0) or 0)
         self.num_workers = int(getattr(config, "num_workers", 0) or 0)
-        merged = {**DEFAULT_CONFIG, **dict(config)}
+        # The backend's keys pass through: the whole config goes to it.
+        merged = resolve_options(config, DEFAULT_CONFIG, unknown="keep")
         if merged["vector_index"] is not None:
             vector_index = merged["vector_index"]
         elif vector_index is None:
@@ -319,7 +321,7 @@ class NavigationEnv(gym.Env):
         return tuple(r for r in room_types if r in by_room), by_room
 
     def _resolve_glove(self, config) -> tuple[Path, dict[str, np.ndarray]]:
-        from dve_rllib.envs.navigation.savn_data import load_glove
+        from dve_rllib.envs.navigation.savn_format import load_glove
 
         path = config["glove_path"]
         if path is None:

@@ -30,7 +30,7 @@ def main() -> int:
         .env_runners(num_env_runners=1, num_envs_per_env_runner=8)
         .training(train_batch_size_per_learner=2000, minibatch_size=250, num_epochs=6, lr=3e-4)
         .rl_module(model_config={"use_lstm": False, "mlp_hiddens": (64, 64)})
-        .dve(value_head="dve", num_heads=2, cc_schedule="off")
+        .dve(dve_value_head="dve", dve_num_heads=2, dve_cc_schedule="off")
         .debugging(seed=0)
     )
     rows = []

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dve_rllib.envs.navigation import savn_data, task
+from dve_rllib.envs.navigation import savn_format, task
 from dve_rllib.envs.navigation.lattice import HORIZONS, ROTATIONS, state_key
 
 FREE_CELLS = [(0.0, 0.25), (0.5, 0.25), (0.0, 0.0), (0.25, 0.0), (0.5, 0.0)]
@@ -79,24 +79,26 @@ def visible_objects(scene: str) -> dict[str, list[str]]:
 def write_tiny_dataset(root: Path) -> TinyData:
     rng = np.random.default_rng(0)
     data_dir = root / "data" / "thor_offline_data"
-    successors = savn_data.successors_on_grid(FREE_CELLS)
+    successors = savn_format.successors_on_grid(FREE_CELLS)
     assert len(successors) == len(FREE_CELLS) * len(ROTATIONS) * len(HORIZONS)
     for scene in GOALS:
         features = {
-            key: rng.random(savn_data.FEATURE_SHAPE, dtype=np.float32) for key in successors
+            key: rng.random(savn_format.FEATURE_SHAPE, dtype=np.float32) for key in successors
         }
-        savn_data.write_scene(data_dir, scene, successors, visible_objects(scene), features)
+        savn_format.write_scene(data_dir, scene, successors, visible_objects(scene), features)
     frames = {key: rng.integers(0, 256, FRAME_SHAPE, dtype=np.uint8) for key in successors}
-    savn_data.write_scene(
+    savn_format.write_scene(
         data_dir,
         "FloorPlan1_physics",
         successors,
         visible_objects("FloorPlan1_physics"),
         frames,
-        images_file_name=savn_data.IMAGES_FILE,
+        images_file_name=savn_format.IMAGES_FILE,
     )
     glove = {name: rng.standard_normal(task.GLOVE_DIM) for name in task.ALL_TARGETS}
-    glove_path = savn_data.write_glove(root / "data" / "thor_glove" / savn_data.GLOVE_FILE, glove)
+    glove_path = savn_format.write_glove(
+        root / "data" / "thor_glove" / savn_format.GLOVE_FILE, glove
+    )
     episodes_dir = root / "test_val_split"
     val_episodes = [
         {
@@ -122,8 +124,8 @@ def write_tiny_dataset(root: Path) -> TinyData:
             "glove_embedding": glove["Fridge"],
         },
     ]
-    savn_data.write_episode_file(
-        savn_data.episode_file_path(episodes_dir, "kitchen", "val"), val_episodes
+    savn_format.write_episode_file(
+        savn_format.episode_file_path(episodes_dir, "kitchen", "val"), val_episodes
     )
     return TinyData(root, data_dir, glove_path, episodes_dir, val_episodes)
 

@@ -83,7 +83,7 @@ def test_missing_build_error_says_what_is_missing_and_how_to_provide_it(home):
     assert "thor-CloudRendering-" in message and "metadata.json" in message
     assert "local_executable_path" in message and "'CloudRendering'" in message
     assert "download_only=True" in message
-    if not ab._ai2thor_installed():
+    if not ab.ai2thor_installed():
         assert 'pip install -e ".[thor]"' in message
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from dve_rllib.envs.navigation import miniworld_backend as mb
+from dve_rllib.envs.navigation import miniworld_export as mx
 from dve_rllib.envs.navigation.lattice import (
     MOVEMENTS,
     ROTATIONS,
@@ -70,6 +71,7 @@ def corridor():
 def test_import_is_lazy():
     code = (
         "import sys, dve_rllib.envs, dve_rllib.envs.navigation.miniworld_backend\n"
+        "import dve_rllib.envs.navigation.miniworld_export\n"
         "assert 'miniworld' not in sys.modules and 'pyglet' not in sys.modules, "
         "sorted(m for m in sys.modules if m.startswith(('miniworld', 'pyglet')))\n"
     )
@@ -248,7 +250,7 @@ def test_corridor_success_geometry(corridor):
 def test_exporter_writes_savn_offline_format(tmp_path, backend, scene):
     h5py = pytest.importorskip("h5py")
     nx = pytest.importorskip("networkx")
-    (folder,) = mb.export_savn_offline(backend, [SCENE], tmp_path, savn_names=False)
+    (folder,) = mx.export_savn_offline(backend, [SCENE], tmp_path, savn_names=False)
     assert folder == tmp_path / SCENE
     graph = nx.node_link_graph(json.loads((folder / "graph.json").read_text()), edges="links")
     assert graph.is_directed()
@@ -271,14 +273,14 @@ def test_exporter_writes_savn_offline_format(tmp_path, backend, scene):
         key = sorted(scene.successors)[0]
         value = features[key][()]
         assert value.shape == (1, 512, 7, 7) and value.dtype == np.float32
-        assert np.array_equal(value, mb.random_projection_features(scene.observe(key)))
+        assert np.array_equal(value, mx.random_projection_features(scene.observe(key)))
 
 
-def test_exported_scene_loads_with_savn_data_reader(tmp_path, backend, scene):
-    savn_data = pytest.importorskip("dve_rllib.envs.navigation.savn_data")
-    mb.export_savn_offline(backend, [SCENE], tmp_path, features=None, savn_names=False)
+def test_exported_scene_loads_with_savn_format_reader(tmp_path, backend, scene):
+    savn_format = pytest.importorskip("dve_rllib.envs.navigation.savn_format")
+    mx.export_savn_offline(backend, [SCENE], tmp_path, features=None, savn_names=False)
     assert not (tmp_path / SCENE / "resnet18_featuremap.hdf5").exists()
-    loaded = savn_data.load_scene(
+    loaded = savn_format.load_scene(
         tmp_path, SCENE, room_type=scene.room_type, images_file_name="images.hdf5"
     )
     assert dict(loaded.successors) == dict(scene.successors)
@@ -289,12 +291,12 @@ def test_exported_scene_loads_with_savn_data_reader(tmp_path, backend, scene):
 
 def test_random_projection_features_are_deterministic():
     frame = np.random.default_rng(0).integers(0, 256, (40, 48, 3), dtype=np.uint8)
-    a, b = mb.random_projection_features(frame), mb.random_projection_features(frame)
+    a, b = mx.random_projection_features(frame), mx.random_projection_features(frame)
     assert a.shape == (1, 512, 7, 7) and a.dtype == np.float32 and (a >= 0).all()
     assert np.array_equal(a, b)
-    assert not np.array_equal(a, mb.random_projection_features(frame[::-1].copy()))
+    assert not np.array_equal(a, mx.random_projection_features(frame[::-1].copy()))
     with pytest.raises(ValueError, match="expected \\(H, W, 3\\) uint8"):
-        mb.random_projection_features(frame.astype(np.float32))
+        mx.random_projection_features(frame.astype(np.float32))
 
 
 def test_disk_cache_reuses_built_scenes(tmp_path, scene):
@@ -338,7 +340,7 @@ def test_the_offline_backend_on_the_export_steps_as_miniworld_does(tmp_path, bac
     from dve_rllib.envs.navigation.env import NavigationEnv, clear_backend_cache
     from dve_rllib.envs.navigation.lattice import ACTIONS
 
-    (folder,) = mb.export_savn_offline(backend, [SCENE], tmp_path)
+    (folder,) = mx.export_savn_offline(backend, [SCENE], tmp_path)
     assert folder.name == "FloorPlan421"  # SAVN's name: bathroom 21, a val scene
     target = sorted(scene.object_types())[0]
     start = scene.start_states()[0]

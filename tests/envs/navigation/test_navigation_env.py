@@ -16,7 +16,7 @@ from dve_rllib.envs.navigation.lattice import ACTIONS, state_key
 
 A = {name: i for i, name in enumerate(ACTIONS)}
 START = state_key(*D, 0, 0)
-# The hand-counted shortest path of test_savn_data: 6 moves, then Done.
+# The hand-counted shortest path of test_savn_format: 6 moves, then Done.
 OPTIMAL = [
     "RotateRight",
     "RotateRight",

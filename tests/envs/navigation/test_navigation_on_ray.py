@@ -31,7 +31,7 @@ def navigation_config(env_config: dict) -> DVEIMPALAConfig:
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=32)
         .rl_module(model_config=TINY_NAV_MODEL)
-        .dve(value_head="dve", num_heads=2, cc_schedule="always")
+        .dve(dve_value_head="dve", dve_num_heads=2, dve_cc_schedule="always")
         .debugging(seed=11)
     )
 

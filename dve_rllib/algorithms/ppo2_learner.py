@@ -1,11 +1,14 @@
-"""The DVE learners: the paper's PPO loss (ppo2's details) or IMPALA's V-trace loss, + L_CC."""
+"""PPO2TorchLearner: RLlib's PPO torch learner with ppo2's loss, minibatches and Adam epsilon.
+
+The learner of :class:`~dve_rllib.algorithms.ppo2.PPO2Config` (the paper's
+baseline, no DVE); ``DVEPPOTorchLearner`` adds L_CC to its loss.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 import torch
-from ray.rllib.algorithms.impala.torch.impala_torch_learner import IMPALATorchLearner
 from ray.rllib.algorithms.ppo.ppo import (
     LEARNER_RESULTS_KL_KEY,
     LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY,
@@ -20,7 +23,7 @@ from ray.rllib.utils.minibatch_utils import MiniBatchCyclicIterator
 from ray.rllib.utils.torch_utils import explained_variance
 from ray.rllib.utils.typing import ModuleID, TensorType
 
-from dve_rllib.algorithms.dve_learner import DVELearnerMixin
+from dve_rllib import rllib_private
 from dve_rllib.algorithms.minibatches import Ppo2MinibatchIterator
 from dve_rllib.connectors import (
     GAEFromRolloutValues,
@@ -30,8 +33,8 @@ from dve_rllib.connectors import (
 from dve_rllib.ppo_losses import clipped_surrogate, normalize_advantages, value_loss
 
 
-class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
-    """PPO torch learner with ppo2's loss details, adding L_CC when it is on.
+class PPO2TorchLearner(PPOTorchLearner):
+    """PPO torch learner with ppo2's loss details (the options of :class:`PPO2Config`).
 
     The PPO loss is RLlib's, term by term, with two options of the config:
     ``value_clipping`` ("ppo2", "rllib", "none") and
@@ -42,37 +45,47 @@ class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
     ``values_from_rollout=False`` :class:`GAEWithValuePredictions`, a value
     pass, in place of RLlib's GAE piece) and, with
     ``reward_normalization``, trains on the env runners' normalised rewards
-    (:class:`UseNormalizedRewards`). Adam's epsilon is ``adam_epsilon``.
-
-    L_CC and its metrics come from :class:`DVELearnerMixin`, shared with
-    the IMPALA learner.
+    (:class:`UseNormalizedRewards`). Adam's epsilon is ``adam_epsilon``; each
+    epoch takes ppo2's number of minibatches (``minibatches.py``).
     """
 
     @override(PPOTorchLearner)
     def build(self) -> None:
         super().build()
-        if (
-            self._learner_connector is not None
-            and self.config.add_default_connectors_to_learner_pipeline
-        ):
-            self._learner_connector.remove("GeneralAdvantageEstimation")
+        # RLlib's PPO learner appends its GAE piece in build (after the config's
+        # learner connector is built), so the swap happens here too.
+        pipeline = rllib_private.learner_connector(self)
+        if pipeline is not None and self.config.add_default_connectors_to_learner_pipeline:
+            pipeline.remove("GeneralAdvantageEstimation")
             gae = (
                 GAEFromRolloutValues if self.config.values_from_rollout else GAEWithValuePredictions
             )
-            self._learner_connector.append(
-                gae(gamma=self.config.gamma, lambda_=self.config.lambda_)
-            )
+            pipeline.append(gae(gamma=self.config.gamma, lambda_=self.config.lambda_))
             if self.config.reward_normalization:
                 # Before PPO's AddOneTsToEpisodesAndTruncate, on the chunks as sampled.
-                self._learner_connector.prepend(UseNormalizedRewards())
+                pipeline.prepend(UseNormalizedRewards())
 
+    # A private Learner hook (rllib_private.py): where RLlib turns the train batch
+    # into minibatches.
     @override(PPOTorchLearner)
-    def _create_iterator_if_necessary(self, *, training_data, minibatch_size=None, **kwargs):
+    def _create_iterator_if_necessary(
+        self,
+        *,
+        training_data,
+        num_epochs: int = 1,
+        minibatch_size: int | None = None,
+        shuffle_batch_per_epoch: bool = False,
+        **kwargs,
+    ):
         """RLlib's batch preparation, then ppo2's minibatches (``minibatches.py``):
         train_batch / minibatch_size disjoint minibatches per epoch, where RLlib's
         cyclic iterator counts the phantom bootstrap steps and takes one more."""
         iterator = super()._create_iterator_if_necessary(
-            training_data=training_data, minibatch_size=minibatch_size, **kwargs
+            training_data=training_data,
+            num_epochs=num_epochs,
+            minibatch_size=minibatch_size,
+            shuffle_batch_per_epoch=shuffle_batch_per_epoch,
+            **kwargs,
         )
         if (
             training_data.episodes is None  # a ready batch has no phantom steps: RLlib's way
@@ -81,18 +94,19 @@ class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
         ):
             return iterator
         return Ppo2MinibatchIterator(
-            iterator._batch,
-            num_epochs=iterator._num_epochs,
+            rllib_private.iterator_batch(iterator),
+            num_epochs=num_epochs,
             num_minibatches=max(
                 1, round(self.config.train_batch_size_per_learner / minibatch_size)
             ),
-            shuffle_batch_per_epoch=iterator._shuffle_batch_per_epoch,
+            # As RLlib's iterator gets it: one epoch needs no reshuffle.
+            shuffle_batch_per_epoch=shuffle_batch_per_epoch and num_epochs > 1,
         )
 
     @override(TorchLearner)
     def configure_optimizers_for_module(self, module_id: ModuleID, config: Any = None) -> None:
         # TorchLearner's default with Adam's epsilon made a setting (ppo2: 1e-5).
-        params = self.get_parameters(self._module[module_id])
+        params = self.get_parameters(self.module[module_id])
         self.register_optimizer(
             module_id=module_id,
             optimizer=torch.optim.Adam(params, eps=config.adam_epsilon),
@@ -108,12 +122,6 @@ class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
         config: Any,
         batch: dict[str, Any],
         fwd_out: dict[str, TensorType],
-    ) -> TensorType:
-        total_loss = self._ppo_loss(module_id, config, batch, fwd_out)
-        return self.add_cc_loss(module_id, config, batch, fwd_out, total_loss)
-
-    def _ppo_loss(
-        self, module_id: ModuleID, config: Any, batch: dict[str, Any], fwd_out: dict[str, Any]
     ) -> TensorType:
         """RLlib's PPO loss, with the value loss and advantage normalisation of the config."""
         module = self.module[module_id].unwrapped()
@@ -184,21 +192,3 @@ class DVEPPOTorchLearner(DVELearnerMixin, PPOTorchLearner):
             window=1,
         )
         return total_loss
-
-
-class DVEIMPALATorchLearner(DVELearnerMixin, IMPALATorchLearner):
-    """IMPALA's torch learner (V-trace actor-critic) + L_CC, the same term as the PPO learner's."""
-
-    @override(IMPALATorchLearner)
-    def compute_loss_for_module(
-        self,
-        *,
-        module_id: ModuleID,
-        config: Any,
-        batch: dict[str, Any],
-        fwd_out: dict[str, TensorType],
-    ) -> TensorType:
-        total_loss = super().compute_loss_for_module(
-            module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
-        )
-        return self.add_cc_loss(module_id, config, batch, fwd_out, total_loss)

@@ -1,4 +1,4 @@
-"""SAVN's offline scene data and episode files: readers, writers, and the savn_offline backend.
+"""SAVN's offline scene data and episode files: the format, read and written.
 
 The format (allenai/savn, ``datasets/offline_controller_with_small_rotation.py``),
 one folder per scene, ``<data_dir>/<scene>/`` (data_dir is SAVN's
@@ -26,12 +26,10 @@ pickled list of dicts, one per episode::
 
 (no shortest path length: SAVN computes it at evaluation). The state is an
 instance of SAVN's ``datasets.offline_controller_with_small_rotation.ThorAgentState``
-and the embedding a torch tensor (pickled through ``torch._utils._rebuild_tensor_v2``
-and ``torch.storage._load_from_bytes``). :class:`SafeUnpickler` maps exactly
-these names to local stand-ins and refuses every other class, so the files
-load without SAVN installed and cannot run code; the tensor's bytes are only
-decoded (by a reader of torch's legacy storage format here, torch is not
-needed) when ``glove_embedding`` is read.
+and the embedding a torch tensor; ``savn_codec`` loads them safely, without
+SAVN or torch, and writes them back; the tensor is decoded only when
+``SavnEpisode.glove_embedding`` is read. The "savn_offline" backend that
+serves this data to the NavigationEnv is ``savn_backend``.
 
 h5py and networkx are imported when first needed, so importing this module
 costs neither.
@@ -39,31 +37,24 @@ costs neither.
 
 from __future__ import annotations
 
-import builtins
-import contextlib
-import io
 import json
 import os
 import pickle
-import struct
-import sys
-import types
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dve_rllib.envs.navigation import task
+from dve_rllib.envs.navigation import savn_codec, task
 from dve_rllib.envs.navigation.lattice import (
-    AgentState,
     LatticeScene,
     lattice_successors,
     parse_key,
-    state_key,
 )
+from dve_rllib.envs.navigation.savn_codec import PickledTensor, ThorAgentState
 
 GRAPH_FILE = "graph.json"
 GRID_FILE = "grid.json"
@@ -80,8 +71,6 @@ SAVN_IMAGES_URL = (
     "https://prior-datasets.s3.us-east-2.amazonaws.com/savn/offline_data_with_images.tar.gz"
 )
 
-SAVN_STATE_MODULE = "datasets.offline_controller_with_small_rotation"
-SAVN_STATE_CLASS = "ThorAgentState"
 EPISODE_KEYS = ("scene", "goal_object_type", "task_data", "state", "glove_embedding")
 # SAVN's file names use the room type as in datasets/data.py.
 EPISODE_SPLITS = ("val", "test", "test_val")
@@ -331,229 +320,6 @@ def load_glove(path: str | os.PathLike) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- episodes
 
 
-class ThorAgentState:
-    """Stand-in for SAVN's ``ThorAgentState``: position, heading and horizon of an agent.
-
-    Unpickled episode files get this class in place of SAVN's; it keeps
-    SAVN's attributes (x, y, z, rotation, horizon), its rounding and its
-    string form (the state key).
-    """
-
-    def __init__(self, x: float, y: float, z: float, rotation: float, horizon: float):
-        self.x = round(x, 2)
-        self.y = y
-        self.z = round(z, 2)
-        self.rotation = round(rotation)
-        self.horizon = round(horizon)
-
-    def key(self) -> str:
-        return state_key(self.x, self.z, self.rotation, self.horizon)
-
-    def agent_state(self) -> AgentState:
-        return parse_key(self.key())
-
-    def __str__(self) -> str:
-        return self.key()
-
-    def __repr__(self) -> str:
-        return (
-            f"ThorAgentState(x={self.x!r}, y={self.y!r}, z={self.z!r}, "
-            f"rotation={self.rotation!r}, horizon={self.horizon!r})"
-        )
-
-    def __eq__(self, other: object) -> bool:
-        # SAVN's equality: y is ignored.
-        if isinstance(other, ThorAgentState):
-            return (self.x, self.z, self.rotation, self.horizon) == (
-                other.x,
-                other.z,
-                other.rotation,
-                other.horizon,
-            )
-        return NotImplemented
-
-    __hash__ = None  # as SAVN's class (it defines __eq__ only)
-
-
-class PickledStorage:
-    """The bytes of a pickled torch storage (``torch.storage._load_from_bytes``), not decoded."""
-
-    def __init__(self, data: bytes):
-        if not isinstance(data, bytes | bytearray):
-            raise pickle.UnpicklingError("torch storage: expected bytes")
-        self.data = bytes(data)
-
-
-class PickledTensor:
-    """A pickled torch tensor (``torch._utils._rebuild_tensor_v2``), decoded on demand."""
-
-    def __init__(self, storage, storage_offset, size, stride, *_rest):
-        if not isinstance(storage, PickledStorage):
-            raise pickle.UnpicklingError("torch tensor: expected a pickled storage")
-        self.storage = storage
-        self.storage_offset = int(storage_offset)
-        self.size = tuple(int(s) for s in size)
-        self.stride = tuple(int(s) for s in stride)
-
-    def numpy(self) -> np.ndarray:
-        """The tensor as a float32 array (decoded here, without torch)."""
-        flat = decode_torch_storage(self.storage.data)
-        last = self.storage_offset + sum(
-            (n - 1) * s for n, s in zip(self.size, self.stride, strict=True)
-        )
-        if min(self.size, default=1) > 0 and not 0 <= last < flat.size:
-            raise ValueError("pickled tensor: its size and stride exceed its storage")
-        view = np.lib.stride_tricks.as_strided(
-            flat[self.storage_offset :],
-            self.size,
-            tuple(s * flat.itemsize for s in self.stride),
-            writeable=False,
-        )
-        return view.astype(np.float32, copy=True)
-
-
-# torch's legacy serialization (torch.save(..., _use_new_zipfile_serialization=False)),
-# which pickled tensors carry as bytes: 3 header pickles, the storage's persistent
-# id, the list of storage keys, then per storage its element count (int64) and data.
-_TORCH_MAGIC = 0x1950A86A20F9469CFC6C
-_TORCH_PROTOCOL = 1001
-_STORAGE_DTYPES = {
-    "FloatStorage": "<f4",
-    "DoubleStorage": "<f8",
-    "HalfStorage": "<f2",
-    "LongStorage": "<i8",
-    "IntStorage": "<i4",
-    "ShortStorage": "<i2",
-    "CharStorage": "i1",
-    "ByteStorage": "u1",
-    "BoolStorage": "?",
-}
-
-
-class _NoGlobalsUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
-        raise pickle.UnpicklingError(f"torch storage: refuses to load {module}.{name}")
-
-
-class _StorageIdUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
-        if module == "torch" and name in _STORAGE_DTYPES:
-            return np.dtype(_STORAGE_DTYPES[name])
-        raise pickle.UnpicklingError(f"torch storage: refuses to load {module}.{name}")
-
-    def persistent_load(self, pid):
-        if not (isinstance(pid, tuple) and len(pid) >= 5 and pid[0] == "storage"):
-            raise pickle.UnpicklingError(f"torch storage: unexpected persistent id {pid!r}")
-        _, dtype, key, _location, numel = pid[:5]
-        return dtype, str(key), int(numel)
-
-
-def decode_torch_storage(blob: bytes) -> np.ndarray:
-    """The flat data of a storage pickled by torch (its legacy format), as a numpy array."""
-    f = io.BytesIO(blob)
-    try:
-        magic = _NoGlobalsUnpickler(f).load()
-        protocol = _NoGlobalsUnpickler(f).load()
-        _NoGlobalsUnpickler(f).load()  # sys info: endianness and type sizes
-        if magic != _TORCH_MAGIC or protocol != _TORCH_PROTOCOL:
-            raise ValueError("torch storage: not torch's legacy format")
-        dtype, key, numel = _StorageIdUnpickler(f).load()
-        keys = _NoGlobalsUnpickler(f).load()
-        arrays = {}
-        for stored_key in keys:
-            (count,) = struct.unpack("<q", f.read(8))
-            data = f.read(count * dtype.itemsize)
-            if len(data) != count * dtype.itemsize:
-                raise ValueError("torch storage: truncated data")
-            arrays[str(stored_key)] = np.frombuffer(data, dtype).copy()
-        return arrays[key][:numel]
-    except (EOFError, KeyError, TypeError, struct.error) as error:
-        raise ValueError(f"torch storage: not torch's legacy format ({error!r})") from None
-
-
-def _binunicode(text: str) -> bytes:
-    data = text.encode("utf-8")
-    return b"X" + struct.pack("<I", len(data)) + data
-
-
-def encode_torch_storage(array: np.ndarray) -> bytes:
-    """A float32 array as torch pickles a FloatStorage (its legacy format, as in SAVN's files)."""
-    flat = np.ascontiguousarray(array, dtype="<f4").reshape(-1)
-    key = "0"
-    sys_info = {
-        "protocol_version": _TORCH_PROTOCOL,
-        "little_endian": True,
-        "type_sizes": {"short": 2, "int": 4, "long": 4},
-    }
-    # The persistent id ('storage', torch.FloatStorage, key, 'cpu', numel, None),
-    # written opcode by opcode: pickle would import torch to name the class.
-    storage_id = (
-        b"\x80\x02("
-        + _binunicode("storage")
-        + b"ctorch\nFloatStorage\n"
-        + _binunicode(key)
-        + _binunicode("cpu")
-        + b"J"
-        + struct.pack("<i", flat.size)
-        + b"NtQ."
-    )
-    return b"".join(
-        [
-            pickle.dumps(_TORCH_MAGIC, protocol=2),
-            pickle.dumps(_TORCH_PROTOCOL, protocol=2),
-            pickle.dumps(sys_info, protocol=2),
-            storage_id,
-            pickle.dumps([key], protocol=2),
-            struct.pack("<q", flat.size),
-            flat.tobytes(),
-        ]
-    )
-
-
-# Safe builtins a pickled list of dicts may name (protocol 3 names sets this way).
-_SAFE_GLOBALS: dict[tuple[str, str], Any] = {
-    ("builtins", name): getattr(builtins, name)
-    for name in (
-        "set",
-        "frozenset",
-        "list",
-        "dict",
-        "tuple",
-        "int",
-        "float",
-        "str",
-        "bytes",
-        "bool",
-    )
-}
-_SAFE_GLOBALS[("collections", "OrderedDict")] = OrderedDict
-_SAFE_GLOBALS[(SAVN_STATE_MODULE, SAVN_STATE_CLASS)] = ThorAgentState
-_SAFE_GLOBALS[("torch._utils", "_rebuild_tensor_v2")] = PickledTensor
-_SAFE_GLOBALS[("torch.storage", "_load_from_bytes")] = PickledStorage
-
-
-class SafeUnpickler(pickle.Unpickler):
-    """Loads SAVN's episode files: SAVN's ThorAgentState and torch tensors map to stand-ins.
-
-    Any other class or function (anything but a few builtin containers) is
-    refused, so a file cannot run code when it is loaded.
-    """
-
-    def __init__(self, file, path: str | os.PathLike = "<pickle>"):
-        super().__init__(file)
-        self.path = str(path)
-
-    def find_class(self, module: str, name: str):
-        found = _SAFE_GLOBALS.get((module, name))
-        if found is None:
-            raise pickle.UnpicklingError(
-                f"{self.path!r}: refuses to load {module}.{name}: SAVN's episode files may "
-                f"hold only {SAVN_STATE_MODULE}.{SAVN_STATE_CLASS}, torch tensors and builtin "
-                "containers"
-            )
-        return found
-
-
 @dataclass(frozen=True)
 class SavnEpisode:
     """One of SAVN's evaluation episodes (an entry of ``test_val_split/<room>_<split>.pkl``)."""
@@ -585,11 +351,11 @@ def episode_file_path(episodes_dir: str | os.PathLike, room_type: str, split: st
 
 
 def load_episode_file(path: str | os.PathLike) -> list[SavnEpisode]:
-    """SAVN's pickled evaluation episodes, loaded with :class:`SafeUnpickler`."""
+    """SAVN's pickled evaluation episodes, loaded with ``savn_codec.SafeUnpickler``."""
     path = Path(path).expanduser()
     try:
         with open(path, "rb") as f:
-            data = SafeUnpickler(f, path).load()
+            data = savn_codec.load(f, path)
     except FileNotFoundError:
         raise FileNotFoundError(
             f"episode file {str(path)!r} not found (SAVN's are in the test_val_split/ folder "
@@ -633,91 +399,6 @@ def load_episode_file(path: str | os.PathLike) -> list[SavnEpisode]:
 
 # --------------------------------------------------------------------------- writers
 
-# SAVN's class path for pickles we write: a subclass named and placed like SAVN's.
-_SavnThorAgentState = type(
-    SAVN_STATE_CLASS,
-    (ThorAgentState,),
-    {"__module__": SAVN_STATE_MODULE, "__qualname__": SAVN_STATE_CLASS, "__hash__": None},
-)
-
-
-def _load_from_bytes(data):  # named torch.storage._load_from_bytes in the pickle
-    raise RuntimeError("stand-in, never called")
-
-
-def _rebuild_tensor_v2(*args):  # named torch._utils._rebuild_tensor_v2 in the pickle
-    raise RuntimeError("stand-in, never called")
-
-
-class _StorageToPickle:
-    def __init__(self, array: np.ndarray):
-        self.blob = encode_torch_storage(array)
-
-    def __reduce__(self):
-        return (_load_from_bytes, (self.blob,))
-
-
-class _TensorToPickle:
-    """Pickles as torch pickles a 1-d float tensor, without importing torch."""
-
-    def __init__(self, array: np.ndarray):
-        flat = np.asarray(array, dtype=np.float32).reshape(-1)
-        self.storage = _StorageToPickle(flat)
-        self.size = (flat.size,)
-
-    def __reduce__(self):
-        return (_rebuild_tensor_v2, (self.storage, 0, self.size, (1,), False, OrderedDict()))
-
-
-@contextlib.contextmanager
-def _savn_pickle_names() -> Iterator[None]:
-    """Make the class paths of SAVN's pickles importable for pickle while writing, then undo it.
-
-    pickle records a class or function by module and name and checks that
-    the name imports back to the same object; stand-in modules (SAVN's
-    ``datasets.offline_controller_with_small_rotation``, torch's ``_utils``
-    and ``storage``) go into sys.modules for the duration of the dump only,
-    and whatever was there is restored.
-    """
-    stand_ins = {
-        SAVN_STATE_MODULE: {SAVN_STATE_CLASS: _SavnThorAgentState},
-        "torch._utils": {"_rebuild_tensor_v2": _rebuild_tensor_v2},
-        "torch.storage": {"_load_from_bytes": _load_from_bytes},
-    }
-    missing = object()
-    names = ("datasets", "torch", *stand_ins)
-    saved = {name: sys.modules.get(name, missing) for name in names}
-    for package in ("datasets", "torch"):
-        if package not in sys.modules:
-            module = types.ModuleType(package)
-            module.__path__ = []
-            sys.modules[package] = module
-    for name, attributes in stand_ins.items():
-        module = types.ModuleType(name)
-        for attribute, value in attributes.items():
-            value.__module__ = name
-            value.__qualname__ = attribute
-            setattr(module, attribute, value)
-        sys.modules[name] = module
-    try:
-        yield
-    finally:
-        for name, previous in saved.items():
-            if previous is missing:
-                sys.modules.pop(name, None)
-            else:
-                sys.modules[name] = previous
-
-
-def _as_savn_state(state: ThorAgentState | AgentState | str, y: float) -> ThorAgentState:
-    if isinstance(state, str):
-        state = parse_key(state)
-    if isinstance(state, AgentState):
-        return _SavnThorAgentState(state.x, y, state.z, state.rotation, state.horizon)
-    out = _SavnThorAgentState.__new__(_SavnThorAgentState)
-    out.__dict__.update(vars(state))
-    return out
-
 
 def write_episode_file(
     path: str | os.PathLike, episodes: Iterable[SavnEpisode | Mapping[str, Any]], y: float = 0.9
@@ -742,19 +423,20 @@ def write_episode_file(
         else:
             fields = dict(episode)
         embedding = fields.get("glove_embedding")
+        tensor = None if embedding is None else savn_codec.pickled_tensor(embedding)
         entries.append(
             {
                 "scene": str(fields["scene"]),
-                "glove_embedding": None if embedding is None else _TensorToPickle(embedding),
+                "glove_embedding": tensor,
                 "goal_object_type": str(fields["goal_object_type"]),
                 "task_data": list(fields["task_data"]),
-                "state": _as_savn_state(fields["state"], y),
+                "state": savn_codec.savn_state(fields["state"], y),
             }
         )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with _savn_pickle_names(), open(path, "wb") as f:
-        pickle.dump(entries, f, protocol=3)
+    with open(path, "wb") as f:
+        savn_codec.dump(entries, f)
     return path
 
 
@@ -774,6 +456,25 @@ def write_graph(path: str | os.PathLike, successors: Mapping[str, Iterable[str]]
     path = Path(path)
     with open(path, "w", encoding="utf-8") as f:
         json.dump(json_graph.node_link_data(graph, edges="links"), f)
+    return path
+
+
+def write_grid(path: str | os.PathLike, state_keys: Iterable[str], y: float) -> Path:
+    """Write ``grid.json``: every (x, z) position of the states, sorted, at height ``y``."""
+    positions = sorted({(parse_key(k).x, parse_key(k).z) for k in state_keys})
+    path = Path(path)
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump([{"x": x, "y": y, "z": z} for x, z in positions], f)
+    return path
+
+
+def write_visible_object_map(
+    path: str | os.PathLike, visible_objects: Mapping[str, Iterable[str]]
+) -> Path:
+    """Write ``visible_object_map.json``: {objectId: [state keys it is visible from]}."""
+    path = Path(path)
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump({obj: list(keys) for obj, keys in visible_objects.items()}, f)
     return path
 
 
@@ -798,11 +499,8 @@ def write_scene(
     folder = Path(data_dir) / name
     folder.mkdir(parents=True, exist_ok=True)
     write_graph(folder / GRAPH_FILE, successors)
-    positions = sorted({(parse_key(k).x, parse_key(k).z) for k in successors})
-    with open(folder / GRID_FILE, "w", encoding="utf-8") as f:
-        json.dump([{"x": x, "y": y, "z": z} for x, z in positions], f)
-    with open(folder / VISIBLE_OBJECT_MAP_FILE, "w", encoding="utf-8") as f:
-        json.dump({obj: list(keys) for obj, keys in visible_objects.items()}, f)
+    write_grid(folder / GRID_FILE, successors, y)
+    write_visible_object_map(folder / VISIBLE_OBJECT_MAP_FILE, visible_objects)
     kind = observation_kind(images_file_name)
     with h5py.File(folder / images_file_name, "w") as file:
         for key in successors:
@@ -829,103 +527,3 @@ def write_glove(path: str | os.PathLike, vectors: Mapping[str, Iterable[float]])
         for name, vector in vectors.items():
             file.create_dataset(name, data=np.asarray(vector, dtype=np.float32))
     return path
-
-
-# --------------------------------------------------------------------------- backend
-
-
-class SavnOfflineBackend:
-    """The "savn_offline" backend: SAVN's scenes from its offline data, loaded once and cached.
-
-    Config keys: ``data_dir`` (SAVN's data/thor_offline_data; default
-    "data/thor_offline_data" relative to the working directory, as SAVN),
-    ``images_file_name`` (SAVN's name: "resnet18_featuremap.hdf5" or
-    "images.hdf5"), ``episodes_dir`` (optional: SAVN's test_val_split/ folder,
-    whose episodes then replace generated ones in val and test),
-    ``feature_cache_size`` (states per scene kept in memory, default 128).
-    """
-
-    name = "savn_offline"
-
-    def __init__(self, config: Mapping[str, Any]):
-        self.data_dir = check_data_dir(config.get("data_dir") or "data/thor_offline_data")
-        self.images_file_name = str(config.get("images_file_name") or FEATURES_FILE)
-        self.kind = observation_kind(self.images_file_name)
-        episodes_dir = config.get("episodes_dir")
-        self.episodes_dir = (
-            None if episodes_dir is None else Path(episodes_dir).expanduser().absolute()
-        )
-        if self.episodes_dir is not None and not self.episodes_dir.is_dir():
-            raise FileNotFoundError(
-                f"episodes_dir {str(self.episodes_dir)!r} does not exist (SAVN's episode files "
-                "are the test_val_split/ folder of the allenai/savn repository)"
-            )
-        self.cache_size = int(config.get("feature_cache_size", 128))
-        self._scenes: dict[str, LatticeScene] = {}
-        self._episodes: dict[tuple[str, str], list[SavnEpisode]] = {}
-
-    def scene_names(self, split: str, room_type: str) -> list[str]:
-        return task.scene_names(split, room_type)
-
-    def load_scene(self, name: str) -> LatticeScene:
-        scene = self._scenes.get(name)
-        if scene is None:
-            scene = load_scene(
-                self.data_dir, name, task.room_type_of(name), self.images_file_name, self.cache_size
-            )
-            self._scenes[name] = scene
-        return scene
-
-    def observation_space(self):
-        import gymnasium as gym
-
-        if self.kind == "features":
-            return gym.spaces.Box(-np.inf, np.inf, FEATURE_SHAPE, np.float32)
-        shape = self._frame_shape()
-        return gym.spaces.Box(0, 255, shape, np.uint8)
-
-    def _frame_shape(self) -> tuple[int, ...]:
-        # The frames' size is whatever SAVN rendered (300 x 300): read it from
-        # the first scene that has an images file.
-        for folder in sorted(self.data_dir.iterdir()):
-            path = folder / self.images_file_name
-            if path.is_file():
-                observations = StateObservations(path, "images", 0)
-                try:
-                    keys = observations.keys()
-                    if keys:
-                        return tuple(observations(keys[0]).shape)
-                finally:
-                    observations.close()
-        raise FileNotFoundError(
-            f"no scene folder in {str(self.data_dir)!r} has {self.images_file_name!r} "
-            f"(SAVN's data with images: {SAVN_IMAGES_URL})"
-        )
-
-    def glove_path(self) -> Path | None:
-        """SAVN's GloVe file next to the scenes (data/thor_glove/glove_map300d.hdf5), if there."""
-        path = self.data_dir.parent / "thor_glove" / GLOVE_FILE
-        return path if path.is_file() else None
-
-    def fixed_episodes(self, split: str, room_type: str) -> list[SavnEpisode] | None:
-        """SAVN's val/test episodes of a room type, if ``episodes_dir`` is set; else None."""
-        if self.episodes_dir is None or split == "train":
-            return None
-        key = (split, room_type)
-        if key not in self._episodes:
-            self._episodes[key] = load_episode_file(
-                episode_file_path(self.episodes_dir, room_type, split)
-            )
-        return self._episodes[key]
-
-    def close(self) -> None:
-        for scene in self._scenes.values():
-            close = getattr(scene.observe, "close", None)
-            if close is not None:
-                close()
-        self._scenes.clear()
-
-
-def make_backend(config: Mapping[str, Any]) -> SavnOfflineBackend:
-    """The backend registry's entry point (``env.make_backend("savn_offline", config)``)."""
-    return SavnOfflineBackend(config)

@@ -14,7 +14,7 @@ import pytest
 from networkx.readwrite import json_graph
 from savn_tiny_data import FRAME_SHAPE, FREE_CELLS, C, D
 
-from dve_rllib.envs.navigation import savn_data
+from dve_rllib.envs.navigation import savn_format
 from dve_rllib.envs.navigation.lattice import state_key
 
 
@@ -37,7 +37,7 @@ def test_files_are_in_savn_format(tiny):
 
 
 def test_scene_loads_lazily_with_cache(tiny):
-    scene = savn_data.load_scene(tiny.data_dir, "FloorPlan1_physics", cache_size=2)
+    scene = savn_format.load_scene(tiny.data_dir, "FloorPlan1_physics", cache_size=2)
     assert scene.room_type == "kitchen" and len(scene.successors) == 80
     assert scene.object_types() == {"Toaster", "Microwave", "Chair"}
     assert scene.observe._file is None  # nothing read before the first observation
@@ -51,14 +51,14 @@ def test_scene_loads_lazily_with_cache(tiny):
     assert len(scene.observe._cache) == 2
     with pytest.raises(KeyError, match="9.00"):
         scene.observe("9.00|9.00|0|0")
-    images = savn_data.load_scene(
+    images = savn_format.load_scene(
         tiny.data_dir, "FloorPlan1_physics", images_file_name="images.hdf5"
     )
     assert images.observe("0.00|0.00|0|0").dtype == np.uint8
 
 
 def test_stepping_follows_savn_rules(tiny):
-    scene = savn_data.load_scene(tiny.data_dir, "FloorPlan1_physics")
+    scene = savn_format.load_scene(tiny.data_dir, "FloorPlan1_physics")
     e45 = state_key(0.25, 0.0, 45, 0)
     # Diagonal move, rotations by 45 degrees.
     assert scene.step(e45, "MoveAhead") == (state_key(*C, 45, 0), True)
@@ -75,7 +75,7 @@ def test_stepping_follows_savn_rules(tiny):
 
 
 def test_shortest_path_matches_hand_count_and_networkx(tiny):
-    scene = savn_data.load_scene(tiny.data_dir, "FloorPlan1_physics")
+    scene = savn_format.load_scene(tiny.data_dir, "FloorPlan1_physics")
     start = state_key(*D, 0, 0)
     # By hand: D0 -RR-> D45 -RR-> D90 -Ahead-> E90 -RL-> E45 -Ahead-> C45 -RL-> C0: 7 nodes.
     assert scene.shortest_path_length(start, "Toaster") == 7
@@ -90,16 +90,16 @@ def test_shortest_path_matches_hand_count_and_networkx(tiny):
 
 
 def test_episode_files_round_trip_with_savn_class_path(tiny):
-    path = savn_data.episode_file_path(tiny.episodes_dir, "kitchen", "val")
+    path = savn_format.episode_file_path(tiny.episodes_dir, "kitchen", "val")
     data = path.read_bytes()
     globals_ = {arg for op, arg, _ in pickletools.genops(data) if op.name == "GLOBAL"}
     assert "datasets.offline_controller_with_small_rotation ThorAgentState" in globals_
     assert "torch._utils _rebuild_tensor_v2" in globals_
     assert "datasets" not in __import__("sys").modules  # the writer's stand-in module is gone
-    episodes = savn_data.load_episode_file(path)
+    episodes = savn_format.load_episode_file(path)
     assert [e.scene for e in episodes] == [e["scene"] for e in tiny.val_episodes]
     first = episodes[0]
-    assert isinstance(first.state, savn_data.ThorAgentState)
+    assert isinstance(first.state, savn_format.ThorAgentState)
     assert first.start_key == tiny.val_episodes[0]["state"] and first.state.y == 0.9
     assert first.task_data == ("Toaster|+00.50|+00.90|+01.25",)
     np.testing.assert_allclose(
@@ -116,25 +116,25 @@ def test_foreign_classes_are_refused(tmp_path):
     path = tmp_path / "kitchen_val.pkl"
     path.write_bytes(pickle.dumps([{"scene": "FloorPlan21_physics", "state": _Evil()}], protocol=3))
     with pytest.raises(pickle.UnpicklingError, match=r"refuses to load (posix|os|nt)\.system"):
-        savn_data.load_episode_file(path)
+        savn_format.load_episode_file(path)
     with pytest.raises(pickle.UnpicklingError, match="kitchen_val.pkl"):
-        savn_data.load_episode_file(path)
+        savn_format.load_episode_file(path)
     path.write_bytes(pickle.dumps({"not": "a list"}, protocol=3))
     with pytest.raises(ValueError, match="expected a list"):
-        savn_data.load_episode_file(path)
+        savn_format.load_episode_file(path)
     with pytest.raises(FileNotFoundError, match="test_val_split"):
-        savn_data.load_episode_file(tmp_path / "missing.pkl")
+        savn_format.load_episode_file(tmp_path / "missing.pkl")
 
 
 def test_file_errors_name_the_file(tiny, tmp_path):
     with pytest.raises(FileNotFoundError, match="prior-datasets.*miniworld"):
-        savn_data.check_data_dir(tmp_path / "nowhere")
+        savn_format.check_data_dir(tmp_path / "nowhere")
     with pytest.raises(FileNotFoundError, match="FloorPlan2_physics"):
-        savn_data.load_scene(tiny.data_dir, "FloorPlan2_physics")
+        savn_format.load_scene(tiny.data_dir, "FloorPlan2_physics")
     bad = tmp_path / "graph.json"
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="graph.json.*not valid JSON"):
-        savn_data.load_graph(bad)
+        savn_format.load_graph(bad)
     bad.write_text(
         json.dumps(
             {
@@ -147,8 +147,8 @@ def test_file_errors_name_the_file(tiny, tmp_path):
         )
     )
     with pytest.raises(ValueError, match="graph.json.*'x'"):
-        savn_data.load_graph(bad)
+        savn_format.load_graph(bad)
     glove = tmp_path / "glove.json"
     glove.write_text(json.dumps({"Toaster": [0.0] * 3}))
     with pytest.raises(ValueError, match="glove.json.*'Toaster' has 3 numbers"):
-        savn_data.load_glove(glove)
+        savn_format.load_glove(glove)

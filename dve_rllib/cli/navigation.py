@@ -1,0 +1,174 @@
+"""``rllib navigation export-miniworld|time-miniworld``: MiniWorld's navigation scenes from a shell.
+
+``export-miniworld --out DIR --scenes ...`` writes MiniWorld scenes in SAVN's
+offline format (``dve_rllib.envs.navigation.miniworld_export``), so that
+the "savn_offline" backend, or SAVN's own code, reads them as it reads
+SAVN's data. ``time-miniworld`` times building one scene and rendering
+all its frames. The parser imports neither Ray nor MiniWorld.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from pathlib import Path
+
+from dve_rllib.cli import common
+
+EXPORT_DESCRIPTION = """\
+Write MiniWorld scenes in SAVN's offline format, one folder per scene under
+--out DIR: graph.json, grid.json, visible_object_map.json, images.hdf5 (the RGB
+frame of every state) and, unless --no-features, resnet18_featuremap.hdf5
+(a fixed random projection of each frame, NOT ResNet-18: the file name is
+SAVN's so that its readers find it). The folders get SAVN's scene names
+(miniworld_kitchen_7 -> FloorPlan7_physics), so that backend "savn_offline"
+with data_dir DIR reads them with SAVN's splits; --miniworld-names keeps
+the MiniWorld names. Prints each folder written.
+"""
+
+EXPORT_EPILOG = """\
+examples:
+  rllib navigation export-miniworld --out data/miniworld_offline --scenes miniworld_kitchen_1
+  rllib navigation export-miniworld --scenes split:val split:test --out DIR \\
+      --frame-width 96 --frame-height 96
+"""
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``rllib navigation export-miniworld --out DIR ...`` and ``... time-miniworld``."""
+    navigation = commands.add_parser(
+        "navigation",
+        help="MiniWorld navigation scenes: rllib navigation export-miniworld|time-miniworld",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    actions = navigation.add_subparsers(dest="action", metavar="ACTION", required=True)
+    export = actions.add_parser(
+        "export-miniworld",
+        help="write MiniWorld scenes in SAVN's offline format",
+        description=EXPORT_DESCRIPTION,
+        epilog=EXPORT_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    # --out, as in the other rllib commands that write (rllib example get, results).
+    export.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="output folder (one subfolder per scene; created if missing)",
+    )
+    export.add_argument(
+        "--scenes",
+        nargs="+",
+        required=True,
+        metavar="SCENE",
+        help="scene names (miniworld_<room_type>_<id>) or split:<split>[:<room_type>]",
+    )
+    _frame_size_arguments(export)
+    export.add_argument("--no-features", action="store_true", help="write images.hdf5 only")
+    export.add_argument(
+        "--miniworld-names",
+        action="store_true",
+        help="keep the MiniWorld scene names (default: SAVN's, for the savn_offline backend)",
+    )
+    export.set_defaults(func=export_miniworld)
+    timing = actions.add_parser(
+        "time-miniworld",
+        help="time building one MiniWorld scene and rendering its frames",
+        description="Build one MiniWorld scene, render every state's frame, print the times.",
+    )
+    timing.add_argument(
+        "--scene",
+        default="miniworld_kitchen_1",
+        metavar="SCENE",
+        help="a scene name (default %(default)s)",
+    )
+    _frame_size_arguments(timing)
+    timing.set_defaults(func=time_miniworld)
+
+
+def _frame_size_arguments(parser: argparse.ArgumentParser) -> None:
+    # The defaults are the backend's (DEFAULT_CONFIG), named here without importing it.
+    parser.add_argument(
+        "--frame-width", type=common.positive_int, default=64, metavar="N", help="default 64"
+    )
+    parser.add_argument(
+        "--frame-height", type=common.positive_int, default=64, metavar="N", help="default 64"
+    )
+
+
+def _backend(args: argparse.Namespace):
+    """The MiniWorld backend of the frame size asked for; UsageError for a bad size."""
+    from dve_rllib.envs.navigation.miniworld_backend import MiniWorldBackend
+
+    config = {"frame_width": args.frame_width, "frame_height": args.frame_height}
+    try:
+        return MiniWorldBackend(config)
+    except ValueError as err:
+        raise common.UsageError(str(err)) from None
+
+
+def _check_egl() -> bool:
+    """False (with one error line) if MiniWorld cannot render on this machine."""
+    from dve_rllib.envs.navigation.miniworld_backend import check_egl
+
+    try:
+        check_egl()
+    except RuntimeError as err:
+        common.print_error(err)
+        return False
+    return True
+
+
+def export_miniworld(args: argparse.Namespace) -> int:
+    from dve_rllib.envs.navigation.miniworld_export import expand_scene_names, export_savn_offline
+
+    out_dir = args.out
+    try:
+        names = expand_scene_names(args.scenes)
+    except ValueError as err:
+        raise common.UsageError(f"--scenes: {err}") from None
+    if out_dir.exists() and not out_dir.is_dir():
+        raise common.UsageError(f"{out_dir}: is an existing file; give a directory")
+    backend = _backend(args)
+    if not _check_egl():
+        return common.EXIT_FAILED
+    features = None if args.no_features else "random_projection"
+    # MiniWorld prints notes (e.g. "Falling back to num_samples=4"): stdout is for the folders.
+    with contextlib.redirect_stdout(sys.stderr):
+        folders = export_savn_offline(
+            backend, names, out_dir, features, savn_names=not args.miniworld_names
+        )
+    for folder in folders:
+        print(folder)
+    return common.EXIT_OK
+
+
+def time_miniworld(args: argparse.Namespace) -> int:
+    from dve_rllib.envs.navigation.miniworld_scenes import parse_scene_name
+
+    try:
+        parse_scene_name(args.scene)
+    except ValueError as err:
+        raise common.UsageError(f"--scene: {err}") from None
+    backend = _backend(args)
+    if not _check_egl():
+        return common.EXIT_FAILED
+    with contextlib.redirect_stdout(sys.stderr):  # MiniWorld's notes, as in export_miniworld
+        start = time.perf_counter()
+        scene = backend.load_scene(args.scene)
+        built = time.perf_counter() - start
+        keys = sorted(scene.successors)
+        start = time.perf_counter()
+        for key in keys:
+            scene.observe(key)
+        rendered = time.perf_counter() - start
+    print(
+        f"{args.scene}: {len(keys)} states, {len(scene.visible_objects)} visible objects, "
+        f"built in {built:.2f} s; {len(keys) / rendered:.0f} frames/s at "
+        f"{args.frame_width}x{args.frame_height}"
+    )
+    return common.EXIT_OK

@@ -1,0 +1,291 @@
+"""Running an experiment with Ray Tune, or resuming one: the checks, the Tuner, its output.
+
+`run_experiment` and `resume_experiment` each run one `PreparedExperiment`
+on the Ray the process is connected to (Tune starts a local one if there is
+none) and hand back Tune's `ResultGrid` with the `trial_watch` callback that
+kept what the summary needs. `resource_problem` and `resumable` check,
+before anything starts, that a trial fits the cluster and that there is
+something to resume. Ray and Tune are imported inside the functions.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import os
+import re
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+from dve_rllib.experiments.build import PreparedExperiment
+from dve_rllib.experiments.errors import ExperimentError
+from dve_rllib.experiments.output import print_warning
+from dve_rllib.experiments.report import EPISODE_GROUPS, display_key, finite, flat_keys, lookup
+
+if TYPE_CHECKING:
+    from ray.tune import Callback, ResultGrid
+
+#: Seconds between progress tables; Tune's default of 5 s floods long runs.
+PROGRESS_INTERVAL_S = 30
+
+
+def resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, str]:
+    """The experiments that --resume continues: name -> experiment directory.
+
+    Each one is checked before Ray starts: Tune's state must be there
+    (`Tuner.can_restore`), the file must name the algorithm it was run with,
+    and the checkpoint each unfinished or failed trial continues from must
+    be readable. Experiments of the file without saved state (the run ended
+    before it reached them) start from the beginning; if none has any, the
+    path is wrong, and that is an error.
+    """
+    from ray import tune
+
+    found = {}
+    for item in prepared:
+        path = experiment_dir(item.storage_path, item.spec.name)
+        if tune.Tuner.can_restore(path):
+            _check_resumed_trials(item, path)
+            found[item.spec.name] = path
+    if not found:
+        paths = ", ".join(experiment_dir(item.storage_path, item.spec.name) for item in prepared)
+        raise ExperimentError(
+            f"--resume: nothing to resume at {paths}: expected the experiment directory with "
+            f"Tune's saved state (tuner.pkl, experiment_state-*.json) that an earlier "
+            f"'rllib train' of {source} wrote there; check --storage-path (or the "
+            "experiment's storage_path)"
+        )
+    return found
+
+
+def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
+    """Checks what Tune would resume at `path`: the algorithm and the trials' checkpoints."""
+    from ray.tune import ExperimentAnalysis
+
+    from dve_rllib.analysis.checkpoints import check_checkpoint_files
+
+    trials = ExperimentAnalysis(path).trials
+    names = {trial.trainable_name for trial in trials}
+    if names and names != {item.spec.run}:
+        raise ExperimentError(
+            f"{item.spec.where}: --resume: {path} holds an experiment of "
+            f"{' and '.join(sorted(names))}, but the file says 'run: {item.spec.run}'"
+        )
+    for trial in trials:
+        if trial.status != "TERMINATED" and trial.checkpoint is not None:
+            check_checkpoint_files(trial.checkpoint.path)
+
+
+def resume_experiment(item: PreparedExperiment, path: str, verbose: int) -> tuple[ResultGrid, Any]:
+    """Continues one experiment with `tune.Tuner.restore`.
+
+    Unfinished trials (running or pending when the driver died) and failed
+    ones continue from their last checkpoint (`resume_errored`; a trial
+    without one starts over); finished trials stay as they are. The stop
+    criteria and config are the saved ones.
+    """
+    from ray import tune
+
+    os.environ["RAY_AIR_NEW_OUTPUT"] = "0"  # as in run_experiment: the classic reporter
+    tuner = tune.Tuner.restore(
+        path,
+        trainable=item.algo_cls,
+        resume_unfinished=True,
+        resume_errored=True,
+        restart_errored=False,
+    )
+    run_config = _restored_run_config(tuner)
+    stop = run_config.stop if run_config is not None and isinstance(run_config.stop, dict) else {}
+    watch = trial_watch(stop or {})
+    if run_config is not None:
+        # The saved callbacks are unpickled copies: the summary needs one it can read.
+        run_config.callbacks = [watch]
+        run_config.verbose = min(verbose, 3)
+        run_config.progress_reporter = _progress_reporter(item, path)
+    print(f"resuming {path} (stop: {json.dumps(stop) if stop else 'none'})")
+    return tuner.fit(), watch
+
+
+def _restored_run_config(tuner: Any) -> Any:
+    """The RunConfig that `Tuner.restore` unpickled, or None.
+
+    Tune has no public accessor; its `Tuner` keeps a `TunerInternal` whose
+    `get_run_config()` returns the live object that `fit()` uses. Should
+    that move, the resume still runs, with the saved reporter and callbacks.
+    """
+    from dve_rllib import rllib_private
+
+    return rllib_private.restored_run_config(tuner)
+
+
+def resource_problem(
+    prepared: Sequence[PreparedExperiment],
+    total: dict[str, float],
+    has: str,
+    only_named: bool = False,
+) -> str | None:
+    """Why a trial could never be placed on a cluster of `total` resources, or None.
+
+    Tune would otherwise keep such a trial PENDING forever, e.g. PPO with
+    num_env_runners: 2 needs 3 CPUs (one for the algorithm itself). With
+    `only_named`, resources missing from `total` are not known, not absent.
+    """
+    for item in prepared:
+        short = {
+            k: v
+            for k, v in item.resources.items()
+            if (k in total or not only_named) and v > total.get(k, 0.0)
+        }
+        if short:
+            have = {k: total.get(k, 0.0) for k in short}
+            return (
+                f"{item.spec.where}: one trial needs {_format_resources(item.resources)} "
+                f"but {has} {_format_resources(have)}; lower num_env_runners, "
+                "num_learners or their num_cpus_*/num_gpus_* settings (or raise --ray-num-cpus)"
+            )
+    return None
+
+
+def _format_resources(resources: dict[str, float]) -> str:
+    return ", ".join(f"{v:g} {k}" for k, v in sorted(resources.items()))
+
+
+def run_experiment(item: PreparedExperiment, verbose: int) -> tuple[ResultGrid, Any]:
+    """Runs one experiment with `tune.Tuner`."""
+    from ray import tune
+
+    # The new Tune output ignores a custom reporter, and the table it infers
+    # shows none of RLlib's nested metrics.
+    os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
+    spec = item.spec
+    reporter = _progress_reporter(item, experiment_dir(item.storage_path, spec.name))
+    watch = trial_watch(spec.stop)
+    tuner = tune.Tuner(
+        item.algo_cls,
+        param_space=item.algo_config,
+        tune_config=tune.TuneConfig(
+            num_samples=spec.num_samples,
+            scheduler=item.scheduler,
+            metric=item.metric if _rank_in_tune(item) else None,
+            mode=item.mode if _rank_in_tune(item) else None,
+        ),
+        run_config=tune.RunConfig(
+            name=spec.name,
+            storage_path=item.storage_path,
+            stop=spec.stop or None,
+            checkpoint_config=tune.CheckpointConfig(**spec.checkpoint),
+            failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+            verbose=min(verbose, 3),
+            progress_reporter=reporter,
+            callbacks=[watch],
+        ),
+    )
+    if not spec.stop:
+        print_warning(f"{spec.where} has no stop criteria; it runs until interrupted")
+    return tuner.fit(), watch
+
+
+def _rank_in_tune(item: PreparedExperiment) -> bool:
+    # metric/mode go to TuneConfig only when asked for (or a scheduler needs
+    # them): there Tune fails a trial whose result lacks the metric, and
+    # RLlib reports no episode return before the first episode ends.
+    spec = item.spec
+    return spec.metric is not None or spec.mode is not None or item.scheduler is not None
+
+
+def _progress_reporter(item: PreparedExperiment, experiment_path: str) -> Any:
+    """The progress table of one experiment: RLlib's main metrics and the searched values."""
+    rank_in_tune = _rank_in_tune(item)
+    metric_columns = {
+        "training_iteration": "iter",
+        "time_total_s": "time (s)",
+        "num_env_steps_sampled_lifetime": "env steps",
+        "env_runners/episode_return_mean": "return",
+        "env_runners/episode_len_mean": "ep. length",
+    }
+    metric_columns.setdefault(item.metric, item.metric)
+    return _reporter(
+        experiment_path=experiment_path,
+        metric_columns=metric_columns,
+        # An empty mapping would make Tune print the whole config as the best
+        # trial's "parameters"; with nothing searched, the env says enough.
+        parameter_columns={key: display_key(key) for key in item.searched} or {"env": "env"},
+        max_report_frequency=PROGRESS_INTERVAL_S,
+        # Tune's default prints the trial table only at the end below -vvv.
+        print_intermediate_tables=True,
+        metric=None if rank_in_tune else item.metric,
+        mode=None if rank_in_tune else item.mode,
+        sort_by_metric=True,
+    )
+
+
+def _reporter(experiment_path: str, **kwargs: Any) -> Any:
+    """Tune's CLIReporter, its "Result logdir" line naming where the results go.
+
+    Tune prints the driver's staging directory in Ray's session temp dir
+    there; the results, logs and checkpoints are under the storage path.
+    `report` is the method a reporter overrides; `_progress_str` is the
+    table CLIReporter.report prints.
+    """
+    from ray.tune import CLIReporter
+
+    class Reporter(CLIReporter):
+        def report(self, trials: list[Any], done: bool, *sys_info: str) -> None:
+            # CLIReporter's private table builder (listed in dve_rllib.rllib_private).
+            text = self._progress_str(trials, done, *sys_info)
+            print(re.sub(r"(?m)^Result logdir: .*$", f"Result logdir: {experiment_path}", text))
+
+    return Reporter(**kwargs)
+
+
+def trial_watch(stop: dict[str, float]) -> Callback:
+    """A Tune callback for what Tune leaves unsaid, and for the summary.
+
+    It warns when a stop key is missing from a trial's first result (Tune
+    only logs that, buried in the progress output, and then trains forever,
+    e.g. for the old-stack name episode_reward_mean); it keeps the config of
+    each failed trial (`Result.config` comes from the last reported result
+    and is None for a trial that failed while being built); and it keeps,
+    per trial, the last result with training and with evaluation episodes:
+    an evaluation runs only every `evaluation_interval` iterations, and an
+    iteration may end no episode at all.
+    """
+    from ray.tune import Callback
+
+    class Watch(Callback):
+        def __init__(self) -> None:
+            self.failed_configs: dict[str, dict] = {}
+            self.episodes: dict[str, dict[str, dict]] = {}
+            self._seen: set[str] = set()
+
+        def on_trial_result(
+            self, iteration: int, trials: list[Any], trial: Any, result: dict, **info: Any
+        ) -> None:
+            kept = self.episodes.setdefault(trial.path, {})
+            for group, prefix, _ in EPISODE_GROUPS:
+                if finite(lookup(result, f"{prefix}/episode_return_mean")):
+                    kept[group] = result
+            if trial.trial_id not in self._seen:
+                self._seen.add(trial.trial_id)
+                self._check_stop_keys(trial, result)
+
+        def _check_stop_keys(self, trial: Any, result: dict) -> None:
+            for key in stop:
+                if lookup(result, key) is None:
+                    close = difflib.get_close_matches(key, flat_keys(result), n=3, cutoff=0.6)
+                    hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+                    print_warning(
+                        f"stop key {key!r} is not in the first result of {trial}{hint} If it "
+                        "is never reported, only the other stop criteria can end the trial."
+                    )
+
+        def on_trial_error(
+            self, iteration: int, trials: list[Any], trial: Any, **info: Any
+        ) -> None:
+            self.failed_configs[trial.path] = trial.config
+
+    return Watch()
+
+
+def experiment_dir(storage_path: str, name: str) -> str:
+    return f"{storage_path.rstrip('/')}/{name}"

@@ -1,0 +1,51 @@
+"""The real `rllib` command with one more algorithm, HeldDVEPPO, for tests that kill a run.
+
+HeldDVEPPO is DVEPPO whose trial, before it returns iteration
+``DVE_TEST_HOLD_AT`` (or any later one), waits while the file
+``DVE_TEST_HOLD_FILE`` exists (both read from this driver's environment,
+at most ``HOLD_LIMIT_S`` seconds). A test that SIGKILLs the driver while the
+trial is held can never race the run's end, on a fast machine as on a
+loaded one; a run started without the file (the resumed one) is DVEPPO.
+
+Run as ``python -m tests.integration.held_rllib ARGS`` (the ``rllib`` ARGS).
+The class is made in :func:`main`, so Ray pickles it by value into the
+trial's process, with the file's path in it.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+HOLD_LIMIT_S = 300.0
+
+
+def main() -> int:
+    from ray.tune.registry import register_trainable
+
+    import dve_rllib
+    from dve_rllib.algorithms import DVEPPO
+    from dve_rllib.cli.main import main as rllib
+
+    hold_file = Path(os.environ["DVE_TEST_HOLD_FILE"])
+    hold_at = int(os.environ["DVE_TEST_HOLD_AT"])
+
+    class HeldDVEPPO(DVEPPO):
+        def step(self) -> dict:
+            result = super().step()
+            # `self.iteration` counts the iterations returned before this one.
+            if self.iteration + 1 >= hold_at:
+                deadline = time.monotonic() + HOLD_LIMIT_S
+                while hold_file.exists() and time.monotonic() < deadline:
+                    time.sleep(0.1)
+            return result
+
+    dve_rllib.register()
+    register_trainable("HeldDVEPPO", HeldDVEPPO)
+    return rllib(sys.argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
