@@ -90,12 +90,13 @@ def test_the_pipeline_keeps_v_old_and_uses_normalised_rewards_only_when_asked():
         reward_normalization=True
     )
     normalised, (batch, _) = _batches(config)
-    assert names(normalised)[0] == "UseNormalizedRewards"
     # CartPole pays 1 per step; normalised, each is 1 / sqrt(var + 1e-8), clipped to 10
-    # (the first steps, where the running variance is still tiny).
+    # (the first steps, where the running variance is still tiny). The rewards the
+    # loss sees are checked first: the piece's place in the pipeline only says why.
     rewards = batch[Columns.REWARDS][batch[Columns.LOSS_MASK].bool()]
     assert (rewards > 0.0).all() and (rewards <= 10.0).all()
     assert rewards.max() == 10.0 and rewards.min() < 0.5
+    assert names(normalised)[0] == "UseNormalizedRewards"
 
 
 def test_ppo2_config_trains_without_dve():
