@@ -10,7 +10,10 @@ attribute and ``.dve(...)`` share.
 
 from __future__ import annotations
 
+import math
 from typing import Any
+
+import pytest
 
 COINRUN_LEVELS = {
     "env_name": "coinrun",
@@ -89,3 +92,27 @@ def _tiny(config, seed, env, env_config, model_config, dve_options):
     # The YAML keys: the same before and after the setter arguments took the dve_ names.
     config.update_from_dict(dve_options)
     return config
+
+
+def check_dve_metrics(learner: dict, *, k1: float, k2: float, num_heads: int) -> None:
+    """Checks that tie the logged DVE metrics of one update to each other and to the head.
+
+    On the same attention alpha and mask, the learner logs the confusion
+    mean_t(delta_t), the contribution mean_rows(sum_i rho_i^2) and
+    L_CC = k1 mean_t(log delta_t) + k2 mean_rows(log sum_i rho_i^2). log is concave,
+    so (Jensen) L_CC <= k1 log(confusion) + k2 log(contribution), with equality only
+    for a constant delta: a metric computed on another tensor, or with k1 and k2
+    exchanged, breaks it. A head of barely trained hypotheses attends almost,
+    not exactly, uniformly: delta near 1, and rho_i near 1 / N_b for each head.
+    """
+    delta, rho_sq, cc_loss = (
+        learner["dve_confusion"],
+        learner["dve_contribution"],
+        learner["dve_cc_loss"],
+    )
+    assert 0.9 < delta < 1.0 - 1e-6, delta
+    assert 1.0 / num_heads - 0.05 < rho_sq < 1.0 / num_heads + 0.05, rho_sq
+    bound = k1 * math.log(delta) + k2 * math.log(rho_sq)
+    assert cc_loss <= bound + 1e-5, (cc_loss, bound)
+    # Near-uniform attention: the bound is nearly tight (both terms near their means).
+    assert cc_loss == pytest.approx(bound, abs=0.05)

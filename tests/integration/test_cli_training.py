@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.integration.small import check_dve_metrics
+
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
@@ -144,7 +146,10 @@ def test_plunder_tuned_examples_run_one_iteration_with_dve_metrics(ray_cluster, 
         "dve_head_usage_0",
     ):
         assert key in learner, key
-    assert 1 / 3 - 1e-6 <= learner["dve_confusion"] <= 1 + 1e-6
+    config = rows[-1]["config"]
+    check_dve_metrics(
+        learner, k1=config["dve_k1"], k2=config["dve_k2"], num_heads=config["dve_num_heads"]
+    )
     # Class 2: L_CC only after 50M steps of DVE pre-training, so off here.
     assert learner["dve_cc_active"] == 0.0
     assert rows[-1]["config"]["dve_cc_schedule"] == ("after" if "sparse" in name else "off")

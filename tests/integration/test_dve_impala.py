@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS, DVE_CONFUSION
-from tests.integration.small import tiny_dveimpala_config
+from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS
+from tests.integration.small import check_dve_metrics, tiny_dveimpala_config
 
 pytestmark = pytest.mark.slow
 
@@ -49,8 +49,8 @@ def test_impala_iterations_with_the_dve_critic_and_l_cc_on(ray_session):
         algo.stop()
     assert DVE_CC_LOSS in learner, f"no learner update reported: {sorted(learner)}"
     assert learner[DVE_CC_ACTIVE] == 1.0
-    assert math.isfinite(learner[DVE_CC_LOSS]) and learner[DVE_CC_LOSS] <= 0.0
-    assert 1 / 3 <= learner[DVE_CONFUSION] <= 1.0  # delta = 1 / (N_b sum alpha^2)
+    assert math.isfinite(learner[DVE_CC_LOSS])
+    check_dve_metrics(learner, k1=config.dve_k1, k2=config.dve_k2, num_heads=3)
     assert states and all(active for active, _ in states)
     assert results[-1]["dve"]["cc_active"] == 1.0
     assert any(not torch.equal(before[n], after[n]) for n in before)

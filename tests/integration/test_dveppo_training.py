@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from tests.integration.small import tiny_dveppo_config
+from tests.integration.small import check_dve_metrics, tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
 
@@ -14,6 +14,10 @@ def tiny_config(model_config=None, **dve_options):
     """2 env runners x 2 envs, 128-step batches, the small CNN-LSTM unless ``model_config``."""
     config = tiny_dveppo_config(seed=7, model_config=model_config, **dve_options)
     return config.env_runners(num_env_runners=2).training(lr=5e-4)
+
+
+# Iterations a test trains at most while it waits for a first finished episode.
+MAX_ITERS = 8
 
 
 def _module_weights(algo):
@@ -28,11 +32,15 @@ def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
     try:
         before = _module_weights(algo)
         results = [algo.train() for _ in range(2)]
+        # On until an episode has finished (a bounded number of iterations), so
+        # that the navigation efficiency below is always checked.
+        while "episode_len_mean" not in results[-1]["env_runners"] and len(results) < MAX_ITERS:
+            results.append(algo.train())
         after = _module_weights(algo)
     finally:
         algo.stop()
     last = results[-1]
-    assert last["training_iteration"] == 2
+    assert last["training_iteration"] == len(results) >= 2
     assert last["env_runners"]["num_env_steps_sampled_lifetime"] >= 256
     learner = last["learners"]["default_policy"]
     for key in ("policy_loss", "vf_loss", "entropy"):
@@ -41,10 +49,10 @@ def test_two_ppo_iterations_with_the_cnn_lstm_module(ray_session):
     assert learner["dve_confusion"] == pytest.approx(1.0)
     assert any(not torch.equal(before[name], after[name]) for name in before)
     runners = last["env_runners"]
-    if "episode_len_mean" in runners:  # at least one episode finished
-        assert last["dve"]["train_navigation_efficiency_x1e-2"] == pytest.approx(
-            100 * runners["episode_return_mean"] / runners["episode_len_mean"]
-        )
+    assert "episode_len_mean" in runners, f"no episode finished in {len(results)} iterations"
+    assert last["dve"]["train_navigation_efficiency_x1e-2"] == pytest.approx(
+        100 * runners["episode_return_mean"] / runners["episode_len_mean"]
+    )
     assert not any(name.startswith("_value_head.alpha") for name in after)
 
 
@@ -64,25 +72,30 @@ def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session
     ).training(reward_normalization=True)
     algo = config.build_algo()
     try:
-        first = algo.train()
-        second = algo.train()
+        results = [algo.train(), algo.train()]
+        # On until an episode has finished (a bounded number of iterations), so
+        # that the raw returns below are always checked.
+        while "episode_return_max" not in results[-1]["env_runners"] and len(results) < MAX_ITERS:
+            results.append(algo.train())
+        first, second, last = results[0], results[1], results[-1]
         # Every env step of both env runners counted exactly once in the merged statistics.
         stats = _reward_normalization_stats(algo)
-        sampled = second["env_runners"]["num_env_steps_sampled_lifetime"]
+        sampled = last["env_runners"]["num_env_steps_sampled_lifetime"]
         assert stats["count"] == pytest.approx(sampled + 1e-4)
         assert _reward_normalization_stats(algo, remote=True) == [stats, stats]
-        # The reported returns are the game's raw ones (CoinRun pays 0 or 10).
-        for result in (first, second):
-            if "episode_return_max" in result["env_runners"]:
-                assert result["env_runners"]["episode_return_max"] in (0.0, 10.0)
-        learner = second["learners"]["default_policy"]
+        # The reported returns are the game's raw ones (CoinRun pays 0 or 10); the
+        # normalised rewards divide by the running std of the returns.
+        runners = last["env_runners"]
+        assert "episode_return_max" in runners, f"no episode finished in {len(results)} iterations"
+        assert runners["episode_return_max"] in (0.0, 10.0)
+        learner = last["learners"]["default_policy"]
         assert first["dve"]["cc_active"] == 0.0  # 128 < 200 env steps
         assert second["dve"]["cc_active"] == 1.0  # switched after the 2nd iteration
         switch_step = second["dve"]["cc_switch_env_step"]
-        assert switch_step >= 200
+        assert switch_step >= 200 and last["dve"]["cc_switch_env_step"] == switch_step
         for key in ("dve_confusion", "dve_contribution", "dve_cc_loss", "dve_cc_active"):
             assert math.isfinite(learner[key]), key
-        assert 1 / 3 - 1e-6 <= learner["dve_confusion"] <= 1 + 1e-6
+        check_dve_metrics(learner, k1=config.dve_k1, k2=config.dve_k2, num_heads=3)
         usage = [learner[f"dve_head_usage_{i}"] for i in range(3)]
         assert sum(usage) == pytest.approx(1.0, abs=1e-5)
         checkpoint = algo.save_to_path(str(tmp_path / "ckpt"))
@@ -107,7 +120,7 @@ def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session
         assert third["dve"]["cc_switch_env_step"] == switch_step
         # The schedule's own step count continues from the checkpoint.
         assert third["dve"]["env_steps"] == (
-            second["dve"]["env_steps"] + third["env_runners"]["num_env_steps_sampled"]
+            last["dve"]["env_steps"] + third["env_runners"]["num_env_steps_sampled"]
         )
     finally:
         restored.stop()

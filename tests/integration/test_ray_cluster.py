@@ -72,6 +72,15 @@ def test_every_ray_port_listens_on_127_0_0_1(ray_session):
 # --- token authentication ---
 
 _DRIVER = "import ray; ray.init(address={address!r}); print('connected', ray.get(ray.put(7)))"
+# What Ray 2.60's driver reports when the GCS refuses its token (missing or wrong):
+# ray.exceptions.AuthenticationError: RPC error: InvalidAuthToken: Authentication token ...
+AUTH_REFUSAL = "AuthenticationError: RPC error: InvalidAuthToken: Authentication token is missing"
+
+
+def _with_token() -> dict[str, str]:
+    """The auth settings of a driver that has this session's token."""
+    token = Path(os.environ["RAY_AUTH_TOKEN_PATH"]).read_text().strip()
+    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token}
 
 
 def _driver(address: str, env: dict[str, str], home: Path) -> "subprocess.CompletedProcess[str]":
@@ -117,13 +126,16 @@ def test_a_driver_without_the_token_is_refused(ray_cluster, tmp_path, auth):
     completed = _driver(ray_cluster.address, auth, tmp_path)
     assert completed.returncode != 0
     assert "connected" not in completed.stdout
-    assert "Failed to connect" in completed.stderr or "uthentication" in completed.stderr
+    # The GCS's own refusal of the token, not "Failed to connect", which a wrong
+    # address or a dead head gives as well.
+    assert AUTH_REFUSAL in completed.stderr, completed.stderr[-2000:]
+    # The same address with the token connects: the refusal is the token's.
+    allowed = _driver(ray_cluster.address, _with_token(), tmp_path)
+    assert allowed.returncode == 0 and "connected 7" in allowed.stdout, allowed.stderr[-2000:]
+    assert AUTH_REFUSAL not in allowed.stderr
 
 
 def test_a_driver_with_the_token_connects(ray_cluster, tmp_path):
-    token = Path(os.environ["RAY_AUTH_TOKEN_PATH"]).read_text().strip()
-    completed = _driver(
-        ray_cluster.address, {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token}, tmp_path
-    )
+    completed = _driver(ray_cluster.address, _with_token(), tmp_path)
     assert completed.returncode == 0, completed.stderr[-2000:]
     assert "connected 7" in completed.stdout
