@@ -83,8 +83,8 @@ def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session
         sampled = last["env_runners"]["num_env_steps_sampled_lifetime"]
         assert stats["count"] == pytest.approx(sampled + 1e-4)
         assert _reward_normalization_stats(algo, remote=True) == [stats, stats]
-        # The reported returns are the game's raw ones (CoinRun pays 0 or 10); the
-        # normalised rewards divide by the running std of the returns.
+        # The reported returns are the game's raw ones (CoinRun pays 0 or 10), not
+        # the normalised rewards the learner trains on.
         runners = last["env_runners"]
         assert "episode_return_max" in runners, f"no episode finished in {len(results)} iterations"
         assert runners["episode_return_max"] in (0.0, 10.0)
