@@ -35,12 +35,24 @@ def test_every_game_has_its_three_variants():
 
 
 @pytest.mark.parametrize("path", YAMLS, ids=[p.name for p in YAMLS])
-def test_each_file_passes_the_cli_validation(path):
-    # The same checks `rllib train file` runs before starting Ray
-    # (keys, types, the algorithm's own validate()).
+def test_each_file_passes_the_cli_validation(path, tmp_path, monkeypatch):
+    # The same checks `rllib train file` runs before starting Ray (keys,
+    # types, the algorithm's own validate(), the env_config), run where the
+    # SAVN examples' relative data_dir exists, as in a checkout with the data.
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "data" / "thor_offline_data").mkdir(parents=True)
     for spec in experiments.load(path):
         prepared = experiments.prepare(spec)
-        assert prepared is not None
+        data_dir = prepared.algo_config.env_config.get("data_dir")
+        assert data_dir is None or data_dir == str(tmp_path / "data" / "thor_offline_data")
+
+
+def test_a_savn_example_without_its_data_is_refused_naming_the_users_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    [spec] = experiments.load(TUNED / "ai2thor_a3c.yaml")
+    with pytest.raises(experiments.ExperimentError) as raised:
+        experiments.prepare(spec)
+    assert f"'{tmp_path}/data/thor_offline_data' does not exist" in str(raised.value)
 
 
 def _config(name):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -75,8 +76,51 @@ def prepare_ray(args: argparse.Namespace) -> None:
             "--ray-num-cpus/--ray-num-gpus size the local Ray instance; a cluster joined "
             "with --ray-address has its own resources"
         )
+    if args.ray_address is not None:
+        probe_ray_address(args.ray_address)
     if args.ray_address is None or is_loopback_address(args.ray_address):
         loopback_environment()
+
+
+#: Seconds a TCP connect to --ray-address may take. ray.init retries an
+#: unreachable GCS for minutes (gcs_rpc_server_reconnect_timeout_s), so an
+#: address where nothing listens is found out first, with a bounded wait.
+RAY_ADDRESS_PROBE_S = 5.0
+
+
+def probe_ray_address(address: str) -> None:
+    """UsageError unless something accepts a TCP connection at `address`, within a bounded time.
+
+    `address` is HOST:PORT, ray://HOST:PORT (Ray Client) or a word Ray
+    resolves itself ('auto', 'local'), which is left to ray.init.
+    """
+    text = address.strip()
+    if "://" in text:
+        scheme, _, text = text.partition("://")
+        if scheme != "ray":
+            raise UsageError(
+                f"--ray-address {address!r}: unknown scheme {scheme + '://'!r}; give HOST:PORT "
+                "(the head's GCS address), ray://HOST:PORT (Ray Client) or 'auto'"
+            )
+    if text in ("auto", "local") and "://" not in address:
+        return
+    host, sep, port_text = text.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise UsageError(
+            f"--ray-address {address!r}: expected HOST:PORT (e.g. 127.0.0.1:6379, the head's "
+            "GCS address), ray://HOST:PORT or 'auto'"
+        )
+    try:
+        with socket.create_connection((host, int(port_text)), timeout=RAY_ADDRESS_PROBE_S):
+            pass
+    except OSError as err:
+        reason = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+        raise UsageError(
+            f"--ray-address {address}: no Ray head answers at {host}:{port_text} "
+            f"({reason}, waited at most {RAY_ADDRESS_PROBE_S:g} s); start one with "
+            "'ray start --head' or give the address it printed"
+        ) from None
 
 
 def init_ray(args: argparse.Namespace, **init_kwargs: Any) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import re
 import sys
 from typing import Any
 
@@ -220,7 +221,10 @@ def experiments_of(args: argparse.Namespace) -> tuple[Any, str]:
             f"rllib train: missing {missing}; use: rllib train file PATH, or rllib train "
             "--algo ALGO --env ENV"
         )
-    return {f"{args.algo}_{args.env}": {"run": args.algo, "env": args.env}}, COMMAND_LINE
+    # The experiment's directory name: gymnasium ids may hold '/' (ALE/Pong-v5)
+    # and ':' (module:EnvId), which must not make it a path.
+    name = re.sub(r"[^A-Za-z0-9._=+-]", "_", f"{args.algo}_{args.env}")
+    return {name: {"run": args.algo, "env": args.env}}, COMMAND_LINE
 
 
 def _train_path(args: argparse.Namespace) -> str | None:

@@ -524,6 +524,11 @@ def make_procgen(config: Mapping[str, Any]) -> ProcgenEnv | ProcgenVectorEnv:
     return ProcgenVectorEnv(config) if "num_envs" in config else ProcgenEnv(config)
 
 
+def check_procgen_config(config: Mapping[str, Any] | None) -> str:
+    """Validates an env config as the env will (ValueError naming key and allowed); its game."""
+    return _parse_config(config).env_name
+
+
 def evaluation_env_config(train_env_config: Mapping[str, Any]) -> dict[str, Any]:
     """Return the env config of the unseen test levels for a training env config.
 

@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
+from dve_rllib.experiments.env_configs import absolute_env_paths, check_env_config
 from dve_rllib.experiments.errors import ExperimentError, first_line, suggest
 from dve_rllib.experiments.files import ExperimentSpec, resolve_storage_path
 from dve_rllib.experiments.schema import (
@@ -206,10 +207,15 @@ def prepare_experiment(spec: ExperimentSpec) -> PreparedExperiment:
         schema = ConfigSchema.for_algorithm(algo_cls)
         check_config_keys(spec.config, schema, where)
         check_minimums(spec.config, where)
-        config = floats_where_floats(spec.config, schema)
+        # The trial gets the env_config's paths absolute (it runs in its own directory).
+        config = floats_where_floats(absolute_env_paths(spec.env, spec.config), schema)
         resources: dict[str, float] = {}
         for path, value, variant in config_variants(config):
             with_value = f" (with {path}={value!r})" if path else ""
+            try:
+                check_env_config(spec.env, variant, where)
+            except ExperimentError as err:
+                raise ExperimentError(f"{err}{with_value}") from None
             try:
                 concrete = build_algorithm_config(algo_cls, spec.env, variant)
             except ExperimentError as err:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import os
 import re
 from collections.abc import Mapping
@@ -100,6 +101,56 @@ class _Loader(yaml.SafeLoader):
     duplicated key (two `config:` blocks) would silently drop the first one.
     """
 
+
+#: The most nodes a file may hold once its aliases are expanded. Aliases are
+#: shared, not copied, when the file is read, but every later walk over the
+#: config (checks, search-space expansion, Tune's copies) visits each use: a
+#: few lines of nested aliases ("billion laughs") would never finish.
+MAX_EXPANDED_NODES = 100_000
+
+
+def _check_expansion(root: yaml.Node) -> None:
+    """ComposerError if `root`, its aliases expanded, exceeds `MAX_EXPANDED_NODES`."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in open_nodes:
+            raise yaml.composer.ComposerError(
+                None, None, "found an alias that contains itself", node.start_mark
+            )
+        open_nodes.add(key)
+        total = 1
+        if isinstance(node, yaml.SequenceNode):
+            total += sum(size(child) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total += sum(size(k) + size(v) for k, v in node.value)
+        open_nodes.discard(key)
+        if total > MAX_EXPANDED_NODES:
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"aliases expand to more than {MAX_EXPANDED_NODES} values (at most "
+                f"{MAX_EXPANDED_NODES} allowed; nested aliases, a 'billion laughs' file?)",
+                node.start_mark,
+            )
+        sizes[key] = total
+        return total
+
+    size(root)
+
+
+def _get_single_node(loader: _Loader) -> yaml.Node | None:
+    node = yaml.SafeLoader.get_single_node(loader)
+    if node is not None:
+        _check_expansion(node)
+    return node
+
+
+_Loader.get_single_node = _get_single_node  # type: ignore[method-assign]
 
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
@@ -216,8 +267,30 @@ def parse_experiments(data: Any, source: str) -> list[ExperimentSpec]:
             raise ExperimentError(
                 f"{source}: experiment names must be strings, got {describe(name)} {name!r}"
             )
+        check_experiment_name(name, source)
         specs.append(_parse_experiment(name, body, source))
     return specs
+
+
+def check_experiment_name(name: str, source: str) -> None:
+    """Refuses an experiment name that is not one plain directory name.
+
+    Tune writes an experiment to STORAGE/NAME: a name with a path separator,
+    '..' or an absolute path would put results (and overwrite files) outside
+    the storage path.
+    """
+    bad = (
+        not name.strip()
+        or name in (".", "..")
+        or any(sep in name for sep in ("/", "\\", os.sep))
+        or any(ord(c) < 32 for c in name)
+        or name.startswith("~")
+    )
+    if bad:
+        raise ExperimentError(
+            f"{source}: experiment name {name!r}: must be one directory name under the storage "
+            "path (letters, digits, '-', '_', '.'; no '/', '\\', '~', '.' or '..')"
+        )
 
 
 def _parse_experiment(name: str, body: Any, source: str) -> ExperimentSpec:
@@ -293,7 +366,33 @@ def validate_stop(stop: Any, where: str) -> dict[str, float]:
             raise ExperimentError(
                 f"{where}: {key!r} is {describe(value)} {value!r}; stop values must be numbers"
             )
+        if not math.isfinite(value):
+            # Tune stops when result >= value: never for inf, and no comparison with NaN holds.
+            raise ExperimentError(
+                f"{where}: {key!r} is {value!r}; stop values must be finite numbers "
+                "(this one could never be reached, and the trial would run forever)"
+            )
+        minimum = STOP_COUNTER_MINIMUMS.get(key)
+        if minimum is not None and value < minimum:
+            raise ExperimentError(
+                f"{where}: {key!r} is {value!r}; must be >= {minimum:g} ({key} counts up "
+                "from the first result, so this stops the trial before it trains)"
+            )
     return dict(stop)
+
+
+#: Counters of a trial's results that grow from their first value on: a stop
+#: value below the first one the trial reports means "stop at once".
+STOP_COUNTER_MINIMUMS: dict[str, float] = {
+    "training_iteration": 1,
+    "time_total_s": 0,
+    "timesteps_total": 1,
+    "num_env_steps_sampled_lifetime": 1,
+    "num_env_steps_trained_lifetime": 1,
+    "num_agent_steps_sampled_lifetime": 1,
+    "env_runners/num_env_steps_sampled_lifetime": 1,
+    "env_runners/num_episodes_lifetime": 1,
+}
 
 
 def _checkpoint_kwargs(body: Mapping[str, Any], where: str) -> dict[str, Any]:
@@ -437,6 +536,15 @@ def apply_overrides(
     return dataclasses.replace(spec, **changes)
 
 
+#: URI schemes of the pyarrow filesystems Tune can write results to (they need
+#: the service's credentials; Tune reports what fails). Other schemes, e.g.
+#: http://, would fail after Ray started with a pyarrow traceback.
+REMOTE_STORAGE_SCHEMES = ("s3", "gs", "gcs", "hdfs", "viewfs", "abfs", "abfss")
+
+#: Mount points of kernel and device filesystems (/dev/shm, a tmpfs, is fine).
+SPECIAL_FILESYSTEMS = ("/proc", "/sys", "/dev")
+
+
 def resolve_storage_path(path: str | None) -> str:
     """Makes a storage path absolute (relative to the working directory).
 
@@ -444,9 +552,34 @@ def resolve_storage_path(path: str | None) -> str:
     existing non-directory is refused before anything starts.
     """
     path = path or DEFAULT_STORAGE_PATH
-    if "://" in path:
+    if "\0" in path:
+        raise ExperimentError(f"storage path {path!r}: contains a NUL character")
+    scheme = re.match(r"^([A-Za-z][A-Za-z0-9+.-]*)://", path)
+    if scheme and scheme.group(1).lower() == "file":
+        path = path[len("file://") :] or "/"
+    elif scheme:
+        name = scheme.group(1).lower()
+        if name not in REMOTE_STORAGE_SCHEMES:
+            raise ExperimentError(
+                f"storage path {path!r}: unsupported URI scheme {name + '://'!r}; give a local "
+                f"directory, file://DIR or {', '.join(s + '://' for s in REMOTE_STORAGE_SCHEMES)} "
+                "(pyarrow filesystems Tune writes to)"
+            )
         return path
     resolved = os.path.abspath(os.path.expanduser(path))
+    special = next(
+        (
+            root
+            for root in SPECIAL_FILESYSTEMS
+            if resolved == root or resolved.startswith(root + os.sep)
+        ),
+        None,
+    )
+    if special is not None and not resolved.startswith("/dev/shm"):
+        raise ExperimentError(
+            f"storage path {resolved}: {special} is a special filesystem (kernel or device "
+            "files), not a place for results; give a directory on a disk"
+        )
     if os.path.exists(resolved) and not os.path.isdir(resolved):
         raise ExperimentError(f"storage path {resolved}: exists and is not a directory")
     # Tune creates the directory only once the trials start, after Ray did:

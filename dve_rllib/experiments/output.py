@@ -13,6 +13,7 @@ import logging
 import os
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 #: Log records that tell a user of `rllib train` nothing they can act on:
 #: (logger, start of the message). They come from the trial and env-runner
@@ -60,7 +61,23 @@ def plain_output() -> None:
             continue
         if no_color or not (hasattr(stream, "isatty") and stream.isatty()):
             os.environ["RAY_COLOR_PREFIX"] = "0"
-            setattr(sys, name, colorama.AnsiToWin32(stream, strip=True, convert=False).stream)
+            plain = colorama.AnsiToWin32(stream, strip=True, convert=False).stream
+            setattr(sys, name, plain)
+            _rebind_log_handlers(stream, plain)
+
+
+def _rebind_log_handlers(old: Any, new: Any) -> None:
+    """Points the logging handlers that write to `old` at `new`.
+
+    Ray and Tune set up their handlers on import, holding the stream that
+    `sys.stderr` was then: the colour of their messages about a failed
+    trial would bypass the stripped stream otherwise.
+    """
+    loggers = [logging.getLogger(), *logging.Logger.manager.loggerDict.values()]
+    for logger in loggers:
+        for handler in getattr(logger, "handlers", ()):
+            if isinstance(handler, logging.StreamHandler) and handler.stream is old:
+                handler.setStream(new)
 
 
 def quiet_logs(rules: Sequence[tuple[str, str]] = QUIET_LOGS) -> None:

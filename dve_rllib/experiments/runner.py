@@ -64,7 +64,16 @@ def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
 
     from dve_rllib.analysis.checkpoints import check_checkpoint_files
 
-    trials = ExperimentAnalysis(path).trials
+    _check_tuner_file(item, path)
+    try:
+        trials = ExperimentAnalysis(path).trials
+    except Exception as err:  # noqa: BLE001 (Tune raises what its JSON and pickle readers raise)
+        text = " ".join(str(err).split()) or type(err).__name__
+        raise ExperimentError(
+            f"{item.spec.where}: --resume: cannot read Tune's experiment state in {path} "
+            f"(experiment_state-*.json: {type(err).__name__}: {text}); the file is damaged: "
+            "train anew under another --storage-path"
+        ) from None
     names = {trial.trainable_name for trial in trials}
     if names and names != {item.spec.run}:
         raise ExperimentError(
@@ -74,6 +83,33 @@ def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
     for trial in trials:
         if trial.status != "TERMINATED" and trial.checkpoint is not None:
             check_checkpoint_files(trial.checkpoint.path)
+
+
+def _check_tuner_file(item: PreparedExperiment, path: str) -> None:
+    """Refuses a tuner.pkl that is empty or cut short, before Ray starts.
+
+    `Tuner.restore` unpickles it after Ray started, where a damaged file ends
+    in a traceback. A complete pickle starts with its protocol opcode (0x80)
+    and ends with STOP ('.'); it is not unpickled here.
+    """
+    tuner_file = os.path.join(path, "tuner.pkl")
+    try:
+        with open(tuner_file, "rb") as stream:
+            head = stream.read(2)
+            stream.seek(0, os.SEEK_END)
+            size = stream.tell()
+            stream.seek(max(size - 1, 0))
+            tail = stream.read(1)
+    except OSError as err:
+        raise ExperimentError(
+            f"{item.spec.where}: --resume: cannot read {tuner_file}: {err}"
+        ) from None
+    if size < 3 or head[:1] != b"\x80" or tail != b".":
+        raise ExperimentError(
+            f"{item.spec.where}: --resume: {tuner_file} is empty or cut short ({size} bytes, "
+            "not a complete pickle); Tune cannot restore from it: train anew under another "
+            "--storage-path"
+        )
 
 
 def resume_experiment(item: PreparedExperiment, path: str, verbose: int) -> tuple[ResultGrid, Any]:

@@ -14,6 +14,7 @@ import dataclasses
 import difflib
 import functools
 import inspect
+import math
 import typing
 from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING, Any
@@ -230,7 +231,8 @@ def check_config_keys(config: Mapping[str, Any], schema: ConfigSchema, where: st
 #: Sizes and counts that RLlib's `validate()` lets through although a trial
 #: cannot run with them (num_epochs: 0 fails inside the learner, a zero batch
 #: trains on nothing, -1 env runners fails building the actor): key -> minimum.
-#: 'auto' and schedules (lists) are left to RLlib.
+#: 'auto' and schedules (lists) are left to RLlib. (PPO's entropy_coeff >= 0
+#: RLlib checks itself; `RANGES` has the rest.)
 MINIMUM_VALUES: dict[str, int] = {
     "train_batch_size_per_learner": 1,
     "train_batch_size": 1,
@@ -246,23 +248,109 @@ MINIMUM_VALUES: dict[str, int] = {
     "num_gpus_per_env_runner": 0,
     "num_cpus_per_learner": 0,
     "num_gpus_per_learner": 0,
-    "lr": 0,
 }
 
 
+#: The most of a count or size that any machine (or cluster) could honour. Far
+#: larger values are typos, and would hang the driver before any check of the
+#: cluster: the resource request builds one placement bundle per env runner.
+MAXIMUM_COUNT = 100_000
+MAXIMUM_BATCH = 2**31 - 1
+
+#: Counts and sizes that must be whole numbers: key -> the most allowed.
+INTEGER_VALUES: dict[str, int] = {
+    "train_batch_size_per_learner": MAXIMUM_BATCH,
+    "train_batch_size": MAXIMUM_BATCH,
+    "minibatch_size": MAXIMUM_BATCH,
+    "num_epochs": MAXIMUM_COUNT,
+    "rollout_fragment_length": MAXIMUM_BATCH,
+    "num_envs_per_env_runner": MAXIMUM_COUNT,
+    "evaluation_duration": MAXIMUM_BATCH,
+    "num_env_runners": MAXIMUM_COUNT,
+    "num_learners": MAXIMUM_COUNT,
+    "evaluation_num_env_runners": MAXIMUM_COUNT,
+    "evaluation_interval": MAXIMUM_BATCH,
+    "num_aggregator_actors_per_learner": MAXIMUM_COUNT,
+}
+
+#: Resources per actor: fractions are fine, but not more than a machine has.
+RESOURCE_VALUES = (
+    "num_cpus_per_env_runner",
+    "num_gpus_per_env_runner",
+    "num_cpus_per_learner",
+    "num_gpus_per_learner",
+    "num_cpus_for_main_process",
+)
+
+#: Numbers RLlib's `validate()` lets through although training with them is
+#: meaningless or diverges: key -> (is the value allowed, what is allowed).
+RANGES: dict[str, tuple[Callable[[float], bool], str]] = {
+    "lr": (lambda x: x > 0, "a finite number > 0"),
+    "gamma": (lambda x: 0 < x <= 1, "a number in (0, 1]"),
+    "lambda_": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+    "lambda": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+    "clip_param": (lambda x: x > 0, "a finite number > 0"),
+    "vf_clip_param": (lambda x: x > 0, "a number > 0 (inf: no clipping)"),
+    "grad_clip": (lambda x: x > 0, "a number > 0 or null (no clipping)"),
+    "vf_loss_coeff": (lambda x: x >= 0, "a finite number >= 0"),
+    "kl_coeff": (lambda x: x >= 0, "a finite number >= 0"),
+    "kl_target": (lambda x: x > 0, "a finite number > 0"),
+    "min_time_s_per_iteration": (lambda x: x >= 0, "a finite number >= 0 or null"),
+    "min_sample_timesteps_per_iteration": (lambda x: x >= 0, "a finite number >= 0"),
+    "min_train_timesteps_per_iteration": (lambda x: x >= 0, "a finite number >= 0"),
+    "evaluation_duration": (lambda x: x >= 1, "an integer >= 1 or 'auto'"),
+    "evaluation_interval": (lambda x: x >= 0, "an integer >= 0 or null (no evaluation)"),
+    "vtrace_clip_rho_threshold": (lambda x: x > 0, "a finite number > 0"),
+    "vtrace_clip_pg_rho_threshold": (lambda x: x > 0, "a finite number > 0"),
+}
+
+#: Keys whose value may be infinite: it means "no clipping".
+INFINITE_ALLOWED = frozenset({"vf_clip_param", "grad_clip"})
+
+
 def check_minimums(config: Mapping[str, Any], where: str) -> None:
-    """ExperimentError for a size or count of `MINIMUM_VALUES` below its minimum."""
+    """ExperimentError for a number of the config that no trial can run with.
+
+    Checks, candidate by candidate inside search spaces: the sizes and counts
+    of `MINIMUM_VALUES` (at least their minimum), `INTEGER_VALUES` (whole and
+    at most their bound), `RESOURCE_VALUES` (at most `MAXIMUM_COUNT`), the
+    `RANGES`, and that no number is NaN or infinite (but `INFINITE_ALLOWED`).
+    Schedules (lists) and 'auto' are left to RLlib.
+    """
     for key, value in config.items():
         if key == "evaluation_config" and isinstance(value, dict):
             check_minimums(value, f"{where}: evaluation_config")
-        if key not in MINIMUM_VALUES:
-            continue
-        minimum = MINIMUM_VALUES[key]
         for candidate in search_candidates(value) if is_search_space(value) else [value]:
-            if is_number(candidate) and candidate < minimum:
+            if not is_number(candidate):
+                continue
+            problem = _number_problem(key, candidate)
+            if problem:
                 raise ExperimentError(
-                    f"{where}: config key {key!r} has value {candidate!r}; must be >= {minimum}"
+                    f"{where}: config key {key!r} has value {candidate!r}; must be {problem}"
                 )
+
+
+def _number_problem(key: Any, value: float) -> str | None:
+    """What `value` must be instead, for config key `key`, or None if it can be used."""
+    minimum = MINIMUM_VALUES.get(key)
+    if minimum is not None and value < minimum:
+        return f">= {minimum}"
+    if math.isnan(value):
+        return RANGES[key][1] if key in RANGES else "a number, not NaN"
+    if math.isinf(value) and key not in INFINITE_ALLOWED:
+        return RANGES[key][1] if key in RANGES else "a finite number"
+    if key in INTEGER_VALUES:
+        low = max(minimum or 0, 0)
+        bound = INTEGER_VALUES[key]
+        if not float(value).is_integer():
+            return f"an integer >= {low} (not a fraction)"
+        if value > bound:
+            return f"an integer in [{low}, {bound}] (no machine honours more)"
+    if key in RESOURCE_VALUES and value > MAXIMUM_COUNT:
+        return f"a number in [0, {MAXIMUM_COUNT}] (no machine has more)"
+    if key in RANGES and not RANGES[key][0](value):
+        return RANGES[key][1]
+    return None
 
 
 def floats_where_floats(config: Mapping[str, Any], schema: ConfigSchema) -> dict[str, Any]:

@@ -13,6 +13,7 @@ import os
 import pickle
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -249,3 +250,265 @@ def test_the_console_entry_point_prints_one_line(tmp_path: Path, argv, expected)
     [line] = completed.stderr.strip().splitlines()
     assert line.startswith("rllib: error: ") and expected in line, line
     assert snapshot(tmp_path) == before
+
+
+# --------------------------------------------------------------------------
+# Inputs that would hang or escape, and values checked before Ray starts
+# --------------------------------------------------------------------------
+
+TESTBED = """\
+testbed:
+  env: dve_testbed
+  run: PPO
+  stop: {training_iteration: 1}
+  config:
+    num_env_runners: 0
+    env_config: {horizon: 4}
+"""
+NAVIGATION = """\
+nav:
+  env: navigation
+  run: PPO
+  stop: {training_iteration: 1}
+  config:
+    num_env_runners: 0
+    env_config: {backend: miniworld}
+"""
+# Nine levels of ten aliases each: 10**9 values once expanded, a few hundred bytes on disk.
+LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 10)}]\n" for i in range(9)
+)
+
+
+def config(old: str, new: str, base: str = GOOD) -> str:
+    assert old in base
+    return base.replace(old, new)
+
+
+def with_config(line: str, base: str = GOOD) -> str:
+    """`base` with one more line in its config block."""
+    return base + f"    {line}\n"
+
+
+def env_config(text: str, base: str) -> str:
+    """`base` with its env_config replaced by the flow mapping `text`."""
+    head, _, _ = base.partition("    env_config:")
+    return head + f"    env_config: {text}\n"
+
+
+HANG_CASES = [
+    # Counts and sizes far past any machine: refused before the resource request is built.
+    ("env-runners-1e20", config("num_env_runners: 0", "num_env_runners: 100000000000000000000"),
+     TRAIN, "'num_env_runners' has value 100000000000000000000; must be an integer in [0, 100000]"),
+    ("learners-huge", with_config("num_learners: 1000000000000"), TRAIN,
+     "'num_learners' has value 1000000000000; must be an integer in [0, 100000]"),
+    ("envs-per-runner-huge", with_config("num_envs_per_env_runner: 1000000000"), TRAIN,
+     "'num_envs_per_env_runner' has value 1000000000"),
+    ("cpus-per-runner-huge", with_config("num_cpus_per_env_runner: 1.0e+12"), TRAIN,
+     "'num_cpus_per_env_runner' has value 1000000000000.0; must be a number in [0, 100000]"),
+    ("batch-size-huge", config("train_batch_size_per_learner: 256",
+                               "train_batch_size_per_learner: 1000000000000000"), TRAIN,
+     "'train_batch_size_per_learner' has value 1000000000000000; must be an integer in [1, 2147483647]"),
+    # --ray-address: nothing listens, or not an address at all.
+    ("ray-address-refused", GOOD, (*TRAIN, "--ray-address", "127.0.0.1:1"),
+     "--ray-address 127.0.0.1:1: no Ray head answers at 127.0.0.1:1"),
+    ("ray-address-malformed", GOOD, (*TRAIN, "--ray-address", "nonsense"),
+     "--ray-address 'nonsense': expected HOST:PORT"),
+    ("ray-address-port-range", GOOD, (*TRAIN, "--ray-address", "127.0.0.1:70000"),
+     "--ray-address '127.0.0.1:70000': expected HOST:PORT"),
+    ("ray-address-scheme", GOOD, (*TRAIN, "--ray-address", "http://127.0.0.1:1"),
+     "unknown scheme 'http://'"),
+    # YAML whose aliases expand without bound.
+    ("yaml-billion-laughs", LAUGHS, TRAIN, "aliases expand to more than 100000 values"),
+    ("yaml-recursive-alias", "a: &a [1, *a]\n", TRAIN, "found an alias that contains itself"),
+    # Stop conditions that could never be met, or that stop before training.
+    ("stop-nan", GOOD, (*TRAIN, "--stop", '{"training_iteration": NaN}'),
+     "--stop: 'training_iteration' is nan; stop values must be finite numbers"),
+    ("stop-inf", config("training_iteration: 1", "training_iteration: .inf"), TRAIN,
+     "'training_iteration' is inf; stop values must be finite numbers"),
+    ("stop-zero", config("training_iteration: 1", "training_iteration: 0"), TRAIN,
+     "'training_iteration' is 0; must be >= 1"),
+    ("stop-negative", GOOD, (*TRAIN, "--stop", '{"training_iteration": -5}'),
+     "--stop: 'training_iteration' is -5; must be >= 1"),
+    ("stop-env-steps-negative", GOOD, (*TRAIN, "--stop", '{"num_env_steps_sampled_lifetime": -1}'),
+     "'num_env_steps_sampled_lifetime' is -1; must be >= 1"),
+    ("stop-metric-infinite", GOOD, (*TRAIN, "--stop", '{"env_runners/episode_return_mean": -Infinity}'),
+     "'env_runners/episode_return_mean' is -inf; stop values must be finite"),
+    # Numbers: finite, in range, whole where they count.
+    ("lr-zero", with_config("lr: 0"), TRAIN, "'lr' has value 0; must be a finite number > 0"),
+    ("lr-negative", with_config("lr: -0.001"), TRAIN, "'lr' has value -0.001; must be a finite number > 0"),
+    ("lr-nan", with_config("lr: .nan"), TRAIN, "'lr' has value nan; must be a finite number > 0"),
+    ("lr-inf", with_config("lr: .inf"), TRAIN, "'lr' has value inf; must be a finite number > 0"),
+    ("lr-grid-candidate", with_config("lr: {grid_search: [0.001, -0.1]}"), TRAIN,
+     "'lr' has value -0.1; must be a finite number > 0"),
+    ("gamma-zero", with_config("gamma: 0"), TRAIN, "'gamma' has value 0; must be a number in (0, 1]"),
+    ("gamma-above-one", with_config("gamma: 1.5"), TRAIN, "'gamma' has value 1.5; must be a number in (0, 1]"),
+    ("gamma-uniform-candidate", with_config("gamma: {uniform: [0.9, 1.5]}"), TRAIN,
+     "'gamma' has value 1.5"),
+    ("gamma-in-evaluation-config", with_config("evaluation_config: {gamma: 2.0}"), TRAIN,
+     "evaluation_config: config key 'gamma' has value 2.0; must be a number in (0, 1]"),
+    ("lambda-negative", with_config("lambda_: -0.1"), TRAIN, "'lambda_' has value -0.1; must be a number in [0, 1]"),
+    ("lambda-classic-above-one", with_config("lambda: 1.5"), TRAIN, "'lambda' has value 1.5; must be a number in [0, 1]"),
+    ("clip-param-zero", with_config("clip_param: 0"), TRAIN, "'clip_param' has value 0; must be a finite number > 0"),
+    ("vf-clip-param-negative", with_config("vf_clip_param: -1.0"), TRAIN, "'vf_clip_param' has value -1.0"),
+    ("grad-clip-zero", with_config("grad_clip: 0"), TRAIN, "'grad_clip' has value 0; must be a number > 0 or null"),
+    ("vf-loss-coeff-negative", with_config("vf_loss_coeff: -0.5"), TRAIN, "'vf_loss_coeff' has value -0.5"),
+    ("kl-coeff-nan-json", GOOD, (*TRAIN, "--config", '{"kl_coeff": NaN}'), "'kl_coeff' has value nan"),
+    ("num-epochs-fraction", config("num_epochs: 1", "num_epochs: 1.5"), TRAIN,
+     "'num_epochs' has value 1.5; must be an integer >= 1 (not a fraction)"),
+    ("minibatch-fraction", config("minibatch_size: 64", "minibatch_size: 32.5"), TRAIN,
+     "'minibatch_size' has value 32.5; must be an integer >= 1"),
+    ("batch-fraction-in-grid", config("train_batch_size_per_learner: 256",
+                                      "train_batch_size_per_learner: {grid_search: [256, 100.5]}"),
+     TRAIN, "'train_batch_size_per_learner' has value 100.5"),
+    ("evaluation-interval-negative", with_config("evaluation_interval: -1"), TRAIN,
+     "'evaluation_interval' has value -1; must be an integer >= 0 or null"),
+    ("unknown-number-nan", with_config("min_time_s_per_iteration: .nan"), TRAIN,
+     "'min_time_s_per_iteration' has value nan"),
+    ("checkpoint-freq-negative-classic", GOOD + "  checkpoint_freq: -3\n", TRAIN,
+     "'checkpoint_freq' is a number -3"),
+    # Names and storage paths that would lead results outside --storage-path.
+    ("name-parent", config("cartpole:", "../escape:"), TRAIN, "experiment name '../escape'"),
+    ("name-absolute", config("cartpole:", "/tmp/abs-experiment:"), TRAIN,
+     "experiment name '/tmp/abs-experiment'"),
+    ("name-separator", config("cartpole:", "a/b:"), TRAIN, "experiment name 'a/b'"),
+    ("name-dot-dot", config("cartpole:", "'..':"), TRAIN, "experiment name '..'"),
+    ("name-backslash", config("cartpole:", "'a\\b':"), TRAIN, "experiment name 'a\\\\b'"),
+    ("name-home", config("cartpole:", "'~x':"), TRAIN, "experiment name '~x'"),
+    ("storage-uri-http", GOOD, ("train", "file", "{yaml}", "--storage-path", "http://127.0.0.1:1/r"),
+     "unsupported URI scheme 'http://'"),
+    ("storage-uri-in-yaml", GOOD + "  storage_path: ftp://host/results\n", ("train", "file", "{yaml}"),
+     "storage path 'ftp://host/results': unsupported URI scheme 'ftp://'"),
+    ("storage-proc", GOOD, ("train", "file", "{yaml}", "--storage-path", "/proc/rllib-results"),
+     "storage path /proc/rllib-results: /proc is a special filesystem"),
+    ("storage-sys", GOOD, ("train", "file", "{yaml}", "--storage-path", "/sys/rllib-results"),
+     "/sys is a special filesystem"),
+    ("storage-nul-in-yaml", GOOD + '  storage_path: "a\\0b"\n', ("train", "file", "{yaml}"),
+     "contains a NUL character"),
+    # env_config of the project's envs, checked in the driver.
+    ("procgen-misspelt-game", env_config("{env_name: coinrn}", DVE), TRAIN,
+     "config key 'env_config' of env 'procgen': env_name 'coinrn' is not allowed (not a ProcGen game); did you mean 'coinrun'?"),
+    ("procgen-game-in-a-grid", env_config("{env_name: {grid_search: [coinrun, plunderr]}}", DVE),
+     TRAIN, "env_name 'plunderr' is not allowed (not a ProcGen game); did you mean 'plunder'?"),
+    ("procgen-distribution-mode", env_config("{env_name: coinrun, distribution_mode: medium}", DVE),
+     TRAIN, "env_config['distribution_mode']='medium' is not allowed"),
+    ("procgen-num-levels-negative", env_config("{env_name: coinrun, num_levels: -1}", DVE), TRAIN,
+     "env_config['num_levels'] must be an integer in [0, 2147483647], got -1"),
+    ("procgen-start-level-fraction", env_config("{env_name: coinrun, start_level: 0.5}", DVE), TRAIN,
+     "env_config['start_level'] must be an integer"),
+    ("procgen-level-split", env_config("{env_name: coinrun, num_levels: 5, level_split: val}", DVE),
+     TRAIN, "env_config['level_split']='val' is not allowed"),
+    ("procgen-unknown-key", env_config("{env_name: coinrun, num_level: 5}", DVE), TRAIN,
+     "Unknown ProcGen env_config key(s) ['num_level']"),
+    ("procgen-no-game", env_config("{distribution_mode: easy}", DVE), TRAIN,
+     "ProcGen env_config needs 'env_name'"),
+    ("procgen-evaluation-env-config",
+     with_config("evaluation_config: {env_config: {env_name: coinrun, num_levels: -2}}", DVE),
+     TRAIN, "config key 'evaluation_config.env_config' of env 'procgen'"),
+    ("testbed-horizon", env_config("{horizon: 99}", TESTBED), TRAIN, "testbed config 'horizon' = 99"),
+    ("testbed-unknown-key", env_config("{horizons: 4}", TESTBED), TRAIN,
+     "unknown testbed config key 'horizons'"),
+    ("navigation-backend", env_config("{backend: savn_ofline}", NAVIGATION), TRAIN,
+     "backend 'savn_ofline' (did you mean 'savn_offline'?)"),
+    ("navigation-data-dir-relative", env_config("{backend: savn_offline, data_dir: no_data}", NAVIGATION),
+     TRAIN, "{tmp}/no_data"),
+    ("navigation-glove-missing", env_config("{glove_path: no_glove.json}", NAVIGATION), TRAIN,
+     "glove_path '{tmp}/no_glove.json': no such file"),
+    ("navigation-target", env_config("{targets: [Unicorn]}", NAVIGATION), TRAIN,
+     "target class 'Unicorn': allowed are"),
+    ("navigation-split", env_config("{split: dev}", NAVIGATION), TRAIN, "split 'dev': allowed are"),
+    ("navigation-room-type", env_config("{room_types: [garage]}", NAVIGATION), TRAIN,
+     "room type 'garage': allowed are"),
+    # --resume of a damaged experiment, evaluate/analyze inputs.
+    ("resume-truncated-tuner-state", GOOD, (*TRAIN, "--resume"),
+     "{tmp}/results/cartpole/tuner.pkl is empty or cut short"),
+    ("resume-corrupted-state-json", GOOD, (*TRAIN, "--resume"),
+     "--resume: cannot read Tune's experiment state in {tmp}/results/cartpole "
+     "(experiment_state-*.json: JSONDecodeError"),
+    ("resume-empty-state-json", GOOD, (*TRAIN, "--resume"),
+     "the file is damaged: train anew under another --storage-path"),
+    ("algo-env-unreachable-ray", None,
+     ("train", "--algo", "PPO", "--env", "CartPole-v1", "--ray-address", "127.0.0.1:1"),
+     "--ray-address 127.0.0.1:1: no Ray head answers"),
+    ("analyze-missing-values", None, ("analyze", "clusters", "{tmp}/none.npz", "--out", "{tmp}/out"),
+     "{tmp}/none.npz: no such file"),
+    ("evaluate-unreachable-ray", None, ("evaluate", "{tmp}/nowhere", "--ray-address", "127.0.0.1:1"),
+     "nowhere: no such checkpoint"),
+]  # fmt: skip
+
+
+def make_hang_inputs(tmp: Path, case_id: str, yaml_text: str | None) -> None:
+    import dve_rllib
+
+    # The first case of a session would otherwise time the imports of RLlib,
+    # torch and the DVE algorithms, which every `rllib train` pays before any check.
+    dve_rllib.register()
+    make_inputs(tmp, yaml_text)
+    if case_id == "resume-truncated-tuner-state":
+        state = tmp / "results" / "cartpole"
+        state.mkdir(parents=True)
+        (state / "tuner.pkl").write_bytes(pickle.dumps({"tuner": 1})[:5])
+    if case_id in ("resume-corrupted-state-json", "resume-empty-state-json"):
+        # A complete tuner.pkl next to an experiment state cut short by a kill.
+        state = tmp / "results" / "cartpole"
+        state.mkdir(parents=True)
+        (state / "tuner.pkl").write_bytes(pickle.dumps({"tuner": 1}))
+        text = '{"trial_data": [' if case_id == "resume-corrupted-state-json" else ""
+        (state / "experiment_state-2026-01-01_00-00-00.json").write_text(text)
+
+
+@pytest.mark.parametrize(
+    "case_id, yaml_text, argv, expected", HANG_CASES, ids=[c[0] for c in HANG_CASES]
+)
+def test_input_that_would_hang_or_escape_is_refused_within_10_s(
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+    case_id: str,
+    yaml_text: str | None,
+    argv: tuple[str, ...],
+    expected: str,
+) -> None:
+    # Run from the test's directory: relative paths (data_dir, GloVe file) are
+    # resolved against it, and anything written "outside" would land in it.
+    monkeypatch.chdir(tmp_path)
+    make_hang_inputs(tmp_path, case_id, yaml_text)
+    before = snapshot(tmp_path)
+    started = time.monotonic()
+    status, out, err = rllib(capsys, *(fill(a, tmp_path) for a in argv))
+    elapsed = time.monotonic() - started
+    assert status == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("rllib: error: "), err
+    assert fill(expected, tmp_path) in lines[0], lines[0]
+    assert "Traceback" not in out + err
+    assert snapshot(tmp_path) == before  # the storage path, the cwd and the user's files
+    assert not ray_started()
+    assert elapsed < 10, f"{case_id}: refused after {elapsed:.1f} s"
+    print(f"refused in {elapsed:.3f} s: {case_id}")  # shown with -s: the sweep's timings
+
+
+def test_the_hang_sweep_adds_40_cases() -> None:
+    ids = [c[0] for c in HANG_CASES]
+    assert len(ids) >= 40 and len(set(ids)) == len(ids)
+    assert not set(ids) & {c[0] for c in CASES}
+
+
+def test_relative_env_paths_reach_the_trial_absolute(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """The trial runs in its own directory: the config it gets has the user's paths absolute."""
+    from dve_rllib import experiments
+    from dve_rllib.experiments.files import load_yaml
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "glove.json").write_text("{}")
+    (tmp_path / "exp.yaml").write_text(
+        env_config("{backend: miniworld, glove_path: glove.json, cache_dir: cache}", NAVIGATION)
+    )
+    [spec] = experiments.parse(load_yaml(tmp_path / "exp.yaml"), source="exp.yaml")
+    prepared = experiments.prepare(spec)
+    env_config_given = prepared.algo_config.env_config
+    assert env_config_given["glove_path"] == str(tmp_path / "glove.json")
+    assert env_config_given["cache_dir"] == str(tmp_path / "cache")
+    assert spec.config["env_config"]["glove_path"] == "glove.json"  # the spec is left as read

@@ -30,6 +30,25 @@ def test_no_colour_codes_on_a_stream_that_is_not_a_terminal(
     assert os.environ["RAY_COLOR_PREFIX"] == "0"
 
 
+def test_log_handlers_set_up_before_it_lose_their_colour_codes_too(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Ray's and Tune's handlers hold the stderr of their import, e.g. for the
+    # message about a failed trial.
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stdout", io.StringIO())
+    monkeypatch.setattr(sys, "stderr", stream)
+    logger = logging.getLogger("dve_rllib.test_colour")
+    handler = logging.StreamHandler(stream)
+    logger.addHandler(handler)
+    try:
+        output.plain_output()
+        logger.error("\x1b[31mTrial PPO_1 errored\x1b[0m")
+    finally:
+        logger.removeHandler(handler)
+    assert stream.getvalue() == "Trial PPO_1 errored\n"
+
+
 def test_quiet_logs_drops_only_the_listed_messages(caplog: pytest.LogCaptureFixture) -> None:
     logger = logging.getLogger("dve_rllib.test_quiet")
     output.quiet_logs([("dve_rllib.test_quiet", "You are running ")])

@@ -195,7 +195,9 @@ def test_two_trial_tune_search_over_k1_reports_the_best_trial(ray_cluster, tmp_p
     assert f"dve_k1 = {best_k1}" in done.stdout
 
 
-def test_bad_env_config_fails_with_the_env_error_and_nonzero_exit(ray_cluster, tmp_path):
+def test_bad_env_config_is_refused_by_the_driver_before_ray_starts(ray_cluster, tmp_path):
+    # The env's own check (ProcGen's game list) runs in the driver: one line, exit 2,
+    # nothing written, instead of a failed trial behind remote tracebacks.
     storage = tmp_path / "results"
     done = rllib(
         "train",
@@ -208,9 +210,13 @@ def test_bad_env_config_fails_with_the_env_error_and_nonzero_exit(ray_cluster, t
         "--storage-path",
         str(storage),
         cluster=ray_cluster,
+        timeout=60,
     )
-    assert done.returncode != 0
-    assert "env_name" in done.stderr and "plundr" in done.stderr and "not allowed" in done.stderr
+    assert done.returncode == 2, done.stderr
+    [line] = done.stderr.strip().splitlines()
+    assert line.startswith("rllib: error: tuned_examples/plunder_dve.yaml: ")
+    assert "env_name 'plundr' is not allowed" in line and "did you mean 'plunder'?" in line
+    assert not storage.exists()
 
 
 def test_without_ray_address_it_starts_and_stops_its_own_loopback_instance(tmp_path):

@@ -1,0 +1,159 @@
+"""The env_config of the project's envs, checked in the driver before Ray starts.
+
+An env checks its config when an env runner builds it, inside a trial, after
+Ray started and behind remote tracebacks. `check_env_config` runs the same
+checks (the envs' own resolvers: `check_procgen_config`,
+`resolve_testbed_config`, and the navigation env's option, backend, target and
+path checks) on each concrete config of an experiment. `absolute_env_paths`
+makes the relative paths of an env_config absolute against the directory the
+user ran `rllib` in: a trial runs in its own working directory, where a
+relative data_dir would be looked for (and reported) otherwise.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from dve_rllib.experiments.errors import ExperimentError, describe
+from dve_rllib.experiments.search_spaces import is_search_space
+
+#: Env name -> the env_config keys that are paths (made absolute in the driver).
+PATH_KEYS: dict[str, tuple[str, ...]] = {
+    "procgen": ("resource_root",),
+    "navigation": ("data_dir", "glove_path", "episodes_dir", "cache_dir"),
+}
+
+
+def absolute_env_paths(env: str, config: Mapping[str, Any], cwd: str | None = None) -> dict:
+    """`config` (an experiment's config) with its env_configs' relative paths made absolute.
+
+    Relative to `cwd` (default: the working directory). The navigation env's
+    SAVN data_dir defaults to the relative data/thor_offline_data, so it is
+    filled in for the savn_offline backend too. Candidates of search spaces
+    are converted one by one; `evaluation_config.env_config` as well.
+    """
+    cwd = cwd or os.getcwd()
+    keys = PATH_KEYS.get(env, ())
+    if not keys:
+        return dict(config)
+
+    def absolute(value: Any) -> Any:
+        if isinstance(value, str) and value:
+            return os.path.join(cwd, os.path.expanduser(value))
+        if is_search_space(value):
+            kind, arg = next(iter(value.items()))
+            if kind in ("grid_search", "choice") and isinstance(arg, list):
+                return {kind: [absolute(v) for v in arg]}
+        return value
+
+    def convert(env_config: Any) -> Any:
+        if not isinstance(env_config, dict):
+            return env_config
+        converted = {k: absolute(v) if k in keys else v for k, v in env_config.items()}
+        if env == "navigation" and converted.get("backend") == "savn_offline":
+            from dve_rllib.envs.navigation.env import DEFAULT_CONFIG
+
+            converted.setdefault("data_dir", absolute(DEFAULT_CONFIG["data_dir"]))
+        return converted
+
+    result = dict(config)
+    if "env_config" in result:
+        result["env_config"] = convert(result["env_config"])
+    evaluation = result.get("evaluation_config")
+    if isinstance(evaluation, dict) and "env_config" in evaluation:
+        result["evaluation_config"] = {
+            **evaluation,
+            "env_config": convert(evaluation["env_config"]),
+        }
+    return result
+
+
+def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
+    """ExperimentError naming the key, value and what is allowed, for a bad env_config.
+
+    `config` is one concrete (search spaces resolved) experiment config; its
+    `env_config` and, where set, `evaluation_config.env_config` (which RLlib
+    uses instead of, not merged over, the training one) are checked. Envs
+    other than the project's are left to themselves.
+    """
+    checks = {"procgen": _procgen, "dve_testbed": _testbed, "navigation": _navigation}
+    if env not in checks:
+        return
+    configs = [("env_config", config.get("env_config"))]
+    evaluation = config.get("evaluation_config")
+    if isinstance(evaluation, dict) and "env_config" in evaluation:
+        configs.append(("evaluation_config.env_config", evaluation["env_config"]))
+    for key, env_config in configs:
+        env_config = {} if env_config is None else env_config
+        if not isinstance(env_config, Mapping):
+            continue  # the config's type check reports it
+        try:
+            checks[env](env_config)
+        except (ValueError, TypeError, FileNotFoundError) as err:
+            text = " ".join(str(err).split())
+            raise ExperimentError(f"{where}: config key {key!r} of env {env!r}: {text}") from None
+
+
+def _procgen(env_config: Mapping[str, Any]) -> None:
+    from dve_rllib.envs.procgen import PROCGEN_GAMES, check_procgen_config
+
+    name = env_config.get("env_name")
+    if isinstance(name, str) and name not in PROCGEN_GAMES:
+        close = difflib.get_close_matches(name, PROCGEN_GAMES, n=2, cutoff=0.6)
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise ValueError(
+            f"env_name {name!r} is not allowed (not a ProcGen game){hint} Allowed: "
+            f"{', '.join(PROCGEN_GAMES)}"
+        )
+    check_procgen_config(env_config)
+
+
+def _testbed(env_config: Mapping[str, Any]) -> None:
+    from dve_rllib.envs.testbed import resolve_testbed_config
+
+    resolve_testbed_config(env_config)
+
+
+def _navigation(env_config: Mapping[str, Any]) -> None:
+    """What `NavigationEnv.__init__` checks before it builds its backend, and the paths."""
+    from dve_rllib.checks import resolve_options
+    from dve_rllib.envs.navigation import task
+    from dve_rllib.envs.navigation.env import BACKEND_MODULES, DEFAULT_CONFIG, SCENE_SAMPLING
+    from dve_rllib.envs.navigation.savn_format import check_data_dir
+
+    merged = resolve_options(env_config, DEFAULT_CONFIG, unknown="keep")
+    backend = merged["backend"]
+    if backend not in BACKEND_MODULES:
+        close = difflib.get_close_matches(str(backend), BACKEND_MODULES, n=2, cutoff=0.5)
+        hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+        raise ValueError(f"backend {backend!r}{hint}: allowed are {', '.join(BACKEND_MODULES)}")
+    task.check_split(merged["split"])
+    if merged["scene_sampling"] not in SCENE_SAMPLING:
+        raise ValueError(
+            f"scene_sampling {merged['scene_sampling']!r}: allowed are {', '.join(SCENE_SAMPLING)}"
+        )
+    max_steps = merged["max_episode_steps"]
+    if max_steps is not None and (type(max_steps) is not int or max_steps < 1):
+        raise ValueError(f"max_episode_steps {max_steps!r}: expected a positive int or null")
+    rooms = merged["room_types"]
+    for room in [rooms] if isinstance(rooms, str) else rooms:
+        task.check_room_type(room)
+    targets = merged["targets"]
+    for target in [targets] if isinstance(targets, str) else targets or ():
+        task.check_target(target)
+    if backend == "savn_offline":
+        check_data_dir(merged["data_dir"] or DEFAULT_CONFIG["data_dir"])
+    for key, must_be in (("glove_path", "file"), ("episodes_dir", "dir")):
+        value = merged.get(key)
+        if value is None:
+            continue
+        if not isinstance(value, str | os.PathLike):
+            raise ValueError(f"{key} is {describe(value)} {value!r}; must be a path")
+        path = Path(value).expanduser()
+        if not (path.is_file() if must_be == "file" else path.is_dir()):
+            kind = "file" if must_be == "file" else "directory"
+            raise FileNotFoundError(f"{key} {str(path)!r}: no such {kind}")
