@@ -17,6 +17,7 @@ import difflib
 import importlib
 import inspect
 import logging
+import math
 import warnings
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -33,6 +34,7 @@ from dve_rllib.experiments.schema import (
 )
 from dve_rllib.experiments.search_spaces import (
     config_variants,
+    grid_sizes,
     searched_keys,
     to_tune_search_space,
 )
@@ -201,6 +203,7 @@ def prepare_experiment(spec: ExperimentSpec) -> PreparedExperiment:
     reported now and not after a cluster start.
     """
     where = spec.where
+    check_trial_count(spec)
     with _quiet_rllib():
         algo_cls = resolve_algorithm(spec.run, where)
         check_env(spec.env, where)
@@ -240,6 +243,23 @@ def prepare_experiment(spec: ExperimentSpec) -> PreparedExperiment:
         scheduler=_create_scheduler(spec),
         resources=resources,
     )
+
+
+#: The most trials one experiment may have (num_samples times the grid's
+#: size). Tune builds every trial up front: far more would never start.
+MAXIMUM_TRIALS = 100_000
+
+
+def check_trial_count(spec: ExperimentSpec) -> None:
+    """ExperimentError if num_samples times the grid_search sizes exceeds `MAXIMUM_TRIALS`."""
+    sizes = grid_sizes(spec.config)
+    total = spec.num_samples * math.prod(sizes)
+    if total > MAXIMUM_TRIALS:
+        grids = " x ".join(map(str, sizes)) or "1"
+        raise ExperimentError(
+            f"{spec.where}: 'num_samples' {spec.num_samples} x grid_search sizes {grids} makes "
+            f"{total} trials; at most {MAXIMUM_TRIALS} are allowed (lower num_samples or the grids)"
+        )
 
 
 def _create_scheduler(spec: ExperimentSpec) -> TrialScheduler | None:

@@ -51,6 +51,15 @@ def check_search_spaces(value: Any, where: str) -> None:
                 )
 
 
+def grid_sizes(value: Any) -> list[int]:
+    """The length of each `grid_search` inside `value`: Tune runs their product of trials."""
+    return [
+        len(node["grid_search"])
+        for _, node in _walk(value, ())
+        if is_search_space(node) and "grid_search" in node and isinstance(node["grid_search"], list)
+    ]
+
+
 def _walk(value: Any, path: tuple[Any, ...]) -> Iterator[tuple[tuple[Any, ...], Any]]:
     """Every node of nested mappings and lists with its path; search spaces are leaves."""
     yield path, value

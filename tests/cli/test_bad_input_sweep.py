@@ -309,6 +309,11 @@ HANG_CASES = [
     ("batch-size-huge", config("train_batch_size_per_learner: 256",
                                "train_batch_size_per_learner: 1000000000000000"), TRAIN,
      "'train_batch_size_per_learner' has value 1000000000000000; must be an integer in [1, 2147483647]"),
+    ("num-samples-huge", GOOD, (*TRAIN, "--num-samples", "100000000000000000000"),
+     "'num_samples' 100000000000000000000 x grid_search sizes 1 makes 100000000000000000000 "
+     "trials; at most 100000"),
+    ("grid-product-huge", with_config("lr: {grid_search: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]}")
+     + "  num_samples: 20000\n", TRAIN, "'num_samples' 20000 x grid_search sizes 10 makes 200000 trials"),
     # --ray-address: nothing listens, or not an address at all.
     ("ray-address-refused", GOOD, (*TRAIN, "--ray-address", "127.0.0.1:1"),
      "--ray-address 127.0.0.1:1: no Ray head answers at 127.0.0.1:1"),
