@@ -289,7 +289,8 @@ def check_experiment_name(name: str, source: str) -> None:
     if bad:
         raise ExperimentError(
             f"{source}: experiment name {name!r}: must be one directory name under the storage "
-            "path (letters, digits, '-', '_', '.'; no '/', '\\', '~', '.' or '..')"
+            "path: not empty, '.' or '..', without '/', '\\' or control characters, not "
+            "starting with '~' (Tune writes STORAGE/NAME)"
         )
 
 
