@@ -17,11 +17,13 @@ import difflib
 import importlib
 import inspect
 import logging
+import math
 import warnings
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
+from dve_rllib.experiments.env_configs import absolute_env_paths, check_env_config
 from dve_rllib.experiments.errors import ExperimentError, first_line, suggest
 from dve_rllib.experiments.files import ExperimentSpec, resolve_storage_path
 from dve_rllib.experiments.schema import (
@@ -32,6 +34,7 @@ from dve_rllib.experiments.schema import (
 )
 from dve_rllib.experiments.search_spaces import (
     config_variants,
+    grid_sizes,
     searched_keys,
     to_tune_search_space,
 )
@@ -200,16 +203,22 @@ def prepare_experiment(spec: ExperimentSpec) -> PreparedExperiment:
     reported now and not after a cluster start.
     """
     where = spec.where
+    check_trial_count(spec)
     with _quiet_rllib():
         algo_cls = resolve_algorithm(spec.run, where)
         check_env(spec.env, where)
         schema = ConfigSchema.for_algorithm(algo_cls)
         check_config_keys(spec.config, schema, where)
         check_minimums(spec.config, where)
-        config = floats_where_floats(spec.config, schema)
+        # The trial gets the env_config's paths absolute (it runs in its own directory).
+        config = floats_where_floats(absolute_env_paths(spec.env, spec.config), schema)
         resources: dict[str, float] = {}
         for path, value, variant in config_variants(config):
             with_value = f" (with {path}={value!r})" if path else ""
+            try:
+                check_env_config(spec.env, variant, where)
+            except ExperimentError as err:
+                raise ExperimentError(f"{err}{with_value}") from None
             try:
                 concrete = build_algorithm_config(algo_cls, spec.env, variant)
             except ExperimentError as err:
@@ -234,6 +243,23 @@ def prepare_experiment(spec: ExperimentSpec) -> PreparedExperiment:
         scheduler=_create_scheduler(spec),
         resources=resources,
     )
+
+
+#: The most trials one experiment may have (num_samples times the grid's
+#: size). Tune builds every trial up front: far more would never start.
+MAXIMUM_TRIALS = 100_000
+
+
+def check_trial_count(spec: ExperimentSpec) -> None:
+    """ExperimentError if num_samples times the grid_search sizes exceeds `MAXIMUM_TRIALS`."""
+    sizes = grid_sizes(spec.config)
+    total = spec.num_samples * math.prod(sizes)
+    if total > MAXIMUM_TRIALS:
+        grids = " x ".join(map(str, sizes)) or "1"
+        raise ExperimentError(
+            f"{spec.where}: 'num_samples' {spec.num_samples} x grid_search sizes {grids} makes "
+            f"{total} trials; at most {MAXIMUM_TRIALS} are allowed (lower num_samples or the grids)"
+        )
 
 
 def _create_scheduler(spec: ExperimentSpec) -> TrialScheduler | None:
