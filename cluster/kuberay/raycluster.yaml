@@ -60,7 +60,17 @@ spec:
       # The head runs Ray's control processes and the Tune driver, no
       # tasks: losing it ends the cluster.
       num-cpus: "0"
+      # The dashboard (and its job API) on the head's loopback only: nothing
+      # outside this pod needs it for a RayCluster (KubeRay's default head probes
+      # run wget on localhost inside the container; the autoscaler is a sidecar
+      # here; `kubectl port-forward` connects inside the pod). KubeRay's own
+      # default is 0.0.0.0, every pod interface.
+      dashboard-host: "127.0.0.1"
     template:
+      metadata:
+        # What cluster/kuberay/networkpolicy.yaml admits to the dashboard.
+        labels:
+          app.kubernetes.io/part-of: dve-rllib
       spec:
         containers:
           - name: ray-head
@@ -113,6 +123,9 @@ spec:
       rayStartParams:
         num-cpus: "0"
       template:
+        metadata:
+          labels:
+            app.kubernetes.io/part-of: dve-rllib
         spec:
           # GPU node pools are usually tainted so that only GPU pods land there.
           tolerations:
@@ -161,6 +174,9 @@ spec:
       maxReplicas: 4
       rayStartParams: {}
       template:
+        metadata:
+          labels:
+            app.kubernetes.io/part-of: dve-rllib
         spec:
           containers:
             - name: ray-worker

@@ -3,6 +3,7 @@
 # and deletes the cluster after the job ends. cluster/README.md ("KubeRay")
 # has the steps: create the token Secret first, then
 #
+#   kubectl apply -f cluster/kuberay/networkpolicy.yaml   # before the job
 #   kubectl apply -f cluster/kuberay/rayjob.yaml
 #   kubectl get rayjob dve-rllib-plunder-dve     # JOB STATUS, DEPLOYMENT STATUS
 #   kubectl logs -f job/dve-rllib-plunder-dve    # the training's output
@@ -43,6 +44,11 @@ spec:
   # The pod that runs `ray job submit` (KubeRay fills in the command) needs
   # the token like every other Ray client.
   submitterPodTemplate:
+    metadata:
+      # Admitted to the dashboard by cluster/kuberay/networkpolicy.yaml.
+      labels:
+        app.kubernetes.io/part-of: dve-rllib
+        app.kubernetes.io/component: ray-job-submitter
     spec:
       restartPolicy: Never
       containers:
@@ -94,7 +100,18 @@ spec:
         # The head runs Ray's control processes and the Tune driver, no
         # tasks: losing it ends the cluster.
         num-cpus: "0"
+        # Not 127.0.0.1 here: the KubeRay operator polls the job's status (and in
+        # HTTPMode submits it) through the head Service at :8265, and the
+        # submitter pod runs `ray job submit --address http://<head-svc>:8265`,
+        # both from other pods. cluster/kuberay/networkpolicy.yaml admits the
+        # dashboard port only from the operator, the submitter and Ray's own pods;
+        # the raycluster.yaml copy says 127.0.0.1 (the one difference the test allows).
+        dashboard-host: "0.0.0.0"
       template:
+        metadata:
+          # What cluster/kuberay/networkpolicy.yaml admits to the dashboard.
+          labels:
+            app.kubernetes.io/part-of: dve-rllib
         spec:
           containers:
             - name: ray-head
@@ -147,6 +164,9 @@ spec:
         rayStartParams:
           num-cpus: "0"
         template:
+          metadata:
+            labels:
+              app.kubernetes.io/part-of: dve-rllib
           spec:
             # GPU node pools are usually tainted so that only GPU pods land there.
             tolerations:
@@ -195,6 +215,9 @@ spec:
         maxReplicas: 4
         rayStartParams: {}
         template:
+          metadata:
+            labels:
+              app.kubernetes.io/part-of: dve-rllib
           spec:
             containers:
               - name: ray-worker

@@ -5,6 +5,7 @@ through the validation that `ray up` runs before it talks to AWS, and the
 KubeRay manifests, the Dockerfile and the README are read as text.
 """
 
+import copy
 import re
 import shlex
 import tomllib
@@ -18,6 +19,7 @@ CLUSTER = ROOT / "cluster"
 LAUNCHER = CLUSTER / "launcher" / "aws-gpu.yaml"
 RAYCLUSTER = CLUSTER / "kuberay" / "raycluster.yaml"
 RAYJOB = CLUSTER / "kuberay" / "rayjob.yaml"
+NETWORKPOLICY = CLUSTER / "kuberay" / "networkpolicy.yaml"
 DOCKERFILE = CLUSTER / "Dockerfile"
 README = CLUSTER / "README.md"
 
@@ -275,7 +277,90 @@ def test_raycluster_and_rayjob_kinds(raycluster, rayjob):
 
 
 def test_rayjob_runs_on_the_same_cluster_spec(raycluster, rayjob):
-    assert rayjob["spec"]["rayClusterSpec"] == raycluster["spec"]
+    """Equal but for the dashboard's address (the operator and submitter need the RayJob's)."""
+    job_spec, cluster_spec = (
+        copy.deepcopy(spec) for spec in (rayjob["spec"]["rayClusterSpec"], raycluster["spec"])
+    )
+    for spec in (job_spec, cluster_spec):
+        del spec["headGroupSpec"]["rayStartParams"]["dashboard-host"]
+    assert job_spec == cluster_spec
+
+
+DASHBOARD_PORT = 8265
+RAY_POD_LABEL = {"app.kubernetes.io/part-of": "dve-rllib"}
+OPERATOR_LABEL = {"app.kubernetes.io/name": "kuberay-operator"}
+
+
+def _pod_templates(spec: dict) -> list[tuple[str, dict]]:
+    out = [("head", spec["headGroupSpec"]["template"])]
+    return out + [(g["groupName"], g["template"]) for g in spec["workerGroupSpecs"]]
+
+
+def test_raycluster_dashboard_listens_on_loopback_only(raycluster):
+    # KubeRay passes --dashboard-host=0.0.0.0 unless rayStartParams says otherwise.
+    params = raycluster["spec"]["headGroupSpec"]["rayStartParams"]
+    assert params["dashboard-host"] == "127.0.0.1"
+    # The head Service exposes no other way in: ClusterIP (test_no_public_address).
+
+
+def test_rayjob_dashboard_is_reachable_only_through_the_network_policy(rayjob):
+    spec = rayjob["spec"]["rayClusterSpec"]
+    # The operator and the submitter pod reach the job API through the head Service.
+    assert spec["headGroupSpec"]["rayStartParams"]["dashboard-host"] == "0.0.0.0"
+    head_ports = {
+        p["containerPort"]
+        for c in spec["headGroupSpec"]["template"]["spec"]["containers"]
+        for p in c.get("ports", [])
+    }
+    assert DASHBOARD_PORT in head_ports
+    [policy] = _docs(NETWORKPOLICY)
+    assert policy["apiVersion"] == "networking.k8s.io/v1" and policy["kind"] == "NetworkPolicy"
+    # The policy selects the head pods of these manifests (KubeRay adds ray.io/node-type).
+    selector = policy["spec"]["podSelector"]["matchLabels"]
+    assert selector == {**RAY_POD_LABEL, "ray.io/node-type": "head"}
+    head_labels = spec["headGroupSpec"]["template"]["metadata"]["labels"]
+    assert RAY_POD_LABEL.items() <= head_labels.items()
+    assert policy["spec"]["policyTypes"] == ["Ingress"]
+
+    admitted_to_dashboard, other_rules = [], []
+    for rule in policy["spec"]["ingress"]:
+        ports = rule.get("ports")
+        assert ports, "a rule without ports admits every port, the dashboard's too"
+        covers = [
+            p
+            for p in ports
+            if p.get("protocol", "TCP") == "TCP"
+            and p["port"] <= DASHBOARD_PORT <= p.get("endPort", p["port"])
+        ]
+        if covers:
+            admitted_to_dashboard.append(rule)
+        else:
+            other_rules.append(rule)
+    # One rule reaches the dashboard, and it names who may: no rule without `from`.
+    [dashboard_rule] = admitted_to_dashboard
+    assert [p["port"] for p in dashboard_rule["ports"]] == [DASHBOARD_PORT]
+    peers = dashboard_rule["from"]
+    assert all("ipBlock" not in peer for peer in peers)
+    assert {"podSelector": {"matchLabels": RAY_POD_LABEL}} in peers  # same namespace only
+    assert {
+        "namespaceSelector": {},
+        "podSelector": {"matchLabels": OPERATOR_LABEL},
+    } in peers
+    assert len(peers) == 2
+    # Every pod the admitted label must cover carries it: Ray's pods and the submitter.
+    for name, template in _pod_templates(spec):
+        assert RAY_POD_LABEL.items() <= template["metadata"]["labels"].items(), name
+    submitter = rayjob["spec"]["submitterPodTemplate"]["metadata"]["labels"]
+    assert RAY_POD_LABEL.items() <= submitter.items()
+    # The other ports stay open (workers join through GCS, 6379, and Ray's other ports).
+    open_tcp = [
+        (p["port"], p.get("endPort", p["port"]))
+        for rule in other_rules
+        for p in rule["ports"]
+        if p.get("protocol", "TCP") == "TCP"
+    ]
+    assert sorted(open_tcp) == [(1, DASHBOARD_PORT - 1), (DASHBOARD_PORT + 1, 65535)]
+    assert all("from" not in rule for rule in other_rules)
 
 
 def test_cluster_spec_fields_kuberay_requires(raycluster, rayjob):
