@@ -11,6 +11,7 @@ use the same switch.
 from __future__ import annotations
 
 import math
+import time
 
 from ray.rllib.utils.metrics import (
     ENV_RUNNER_RESULTS,
@@ -25,6 +26,20 @@ from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficienc
 CC_STATE_KEY = "dve_cc_schedule"
 RESULTS_KEY = "dve"
 
+#: A trial with remote env runners fails once they have failed for this many
+#: seconds (and at least ``NO_ENV_RUNNER_MIN_ITERATIONS`` iterations) without a
+#: sampled step. RLlib restarts a failed env runner before every iteration
+#: (restart_failed_env_runners, up to 1000 times), and one whose env breaks
+#: every time leaves IMPALA iterating at 0 env steps forever; a
+#: restart that works takes seconds, so 60 s of none is a dead run. The
+#: trial then fails within that plus one iteration and ENV_PROBE_TIMEOUT_S.
+NO_ENV_RUNNER_LIMIT_S = 60.0
+NO_ENV_RUNNER_MIN_ITERATIONS = 3
+
+
+class NoEnvRunnerError(RuntimeError):
+    """The env runners failed and sampled nothing for NO_ENV_RUNNER_LIMIT_S seconds."""
+
 
 class DVEAlgorithmMixin:
     """Owns the L_CC schedule, reports it under ``result["dve"]`` and checkpoints it."""
@@ -33,6 +48,10 @@ class DVEAlgorithmMixin:
         super().setup(config)
         self._cc_schedule = self.config.make_cc_schedule()
         self._push_cc_state()
+        # Since when no remote env runner has been seen healthy (or sampling).
+        self._env_runners_seen_at = time.monotonic()
+        self._no_env_runner_iterations = 0
+        self._env_runner_restarts = 0
 
     def step(self) -> dict:
         result = super().step()
@@ -45,6 +64,7 @@ class DVEAlgorithmMixin:
             int(env_steps) if math.isfinite(env_steps) else 0,
             env_runner_results.get(EPISODE_LEN_MEAN),
         )
+        self._check_env_runners(int(env_steps) if math.isfinite(env_steps) else 0)
         if self._cc_schedule.active != was_active:
             self._push_cc_state()
         result[RESULTS_KEY] = {
@@ -54,6 +74,56 @@ class DVEAlgorithmMixin:
             **navigation_efficiencies(result),
         }
         return result
+
+    def _check_env_runners(self, env_steps: int) -> None:
+        """Raises NoEnvRunnerError when the env runners have sampled nothing for too long.
+
+        Only where there are remote env runners (num_env_runners > 0). After
+        NO_ENV_RUNNER_LIMIT_S seconds (and NO_ENV_RUNNER_MIN_ITERATIONS
+        iterations) without a sampled step, one env is created and reset as
+        the runners' first sample does: if that raises, or a runner is
+        unhealthy or was restarted, the trial fails with the env's error.
+        (An env that breaks at its first reset fails every sample call, and
+        RLlib only logs it: the runner stays "healthy", IMPALA iterates at 0
+        steps.) Healthy runners whose env works are slow, not dead: the clock
+        starts again. The clock starts when the algorithm is built or last
+        sampled, so a run whose runners never work fails NO_ENV_RUNNER_LIMIT_S
+        after its build, plus at most one iteration and the env probe.
+        """
+        group = self.env_runner_group
+        if group is None or group.num_remote_env_runners() == 0:
+            return
+        now = time.monotonic()
+        if env_steps > 0:
+            self._env_runners_seen_at, self._no_env_runner_iterations = now, 0
+            self._env_runner_restarts = group.num_remote_worker_restarts()
+            return
+        self._no_env_runner_iterations += 1
+        waited = now - self._env_runners_seen_at
+        if (
+            waited < NO_ENV_RUNNER_LIMIT_S
+            or self._no_env_runner_iterations < NO_ENV_RUNNER_MIN_ITERATIONS
+        ):
+            return
+        restarts = group.num_remote_worker_restarts()
+        failing = restarts > self._env_runner_restarts or (
+            group.num_healthy_remote_env_runners() < group.num_remote_env_runners()
+        )
+        cause = env_creation_error(self.config.env, dict(self.config.env_config or {}))
+        if cause is None and not failing:
+            # Healthy runners and an env that works: slow, not dead; look again later.
+            self._env_runners_seen_at, self._no_env_runner_iterations = now, 0
+            return
+        raise NoEnvRunnerError(
+            f"no env runner of {group.num_remote_env_runners()} has sampled a step in "
+            f"{waited:.0f} s ({self._no_env_runner_iterations} iterations, "
+            f"{group.num_healthy_remote_env_runners()} healthy, {restarts} restarts)"
+            + (
+                f"; creating and resetting the env with this trial's env_config raises {cause}"
+                if cause
+                else "; creating and resetting one env again worked: see the env runners' logs"
+            )
+        )
 
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict:
         state = super().get_state(components, not_components=not_components, **kwargs)
@@ -85,6 +155,50 @@ def navigation_efficiencies(result: dict) -> dict[str, float]:
             )
             out[f"{name}_navigation_efficiency_x1e-2"] = efficiency * NAV_EFFICIENCY_DISPLAY_SCALE
     return out
+
+
+#: Seconds the env probe of `env_creation_error` may take (an AI2-THOR env starts Unity).
+ENV_PROBE_TIMEOUT_S = 120.0
+
+
+def env_creation_error(env: object, env_config: dict) -> str | None:
+    """What creating and resetting one env as an env runner does raises ('ValueError: ...').
+
+    The env runners' own errors are only logged by RLlib; creating one env
+    again, as a Ray task (0 CPUs) where they ran, and resetting it as their
+    first sample does, fails with the same error. None where that works,
+    where the env is a class, or where the probe runs past its timeout.
+    """
+    import ray
+
+    from dve_rllib.experiments.report import root_cause
+
+    if not isinstance(env, str):
+        return None
+    task = ray.remote(num_cpus=0, max_retries=0)(_probe_env_reset).remote(env, env_config)
+    try:
+        ray.get(task, timeout=ENV_PROBE_TIMEOUT_S)
+    except ray.exceptions.GetTimeoutError:
+        ray.cancel(task, force=True)
+        return None
+    except Exception as err:  # noqa: BLE001 (whatever the env raises is the answer)
+        return root_cause(err)
+    return None
+
+
+def _probe_env_reset(env: str, env_config: dict) -> None:
+    import gymnasium as gym
+    from ray.rllib.env.env_context import EnvContext
+
+    from dve_rllib.experiments.build import tune_env_creator
+
+    creator = tune_env_creator(env)
+    context = EnvContext(env_config, worker_index=1, num_workers=1)
+    instance = creator(context) if creator is not None else gym.make(env, **env_config)
+    try:
+        instance.reset(seed=0)
+    finally:
+        instance.close()
 
 
 def _or_minus_one(value: int | None) -> int:

@@ -11,9 +11,12 @@ something to resume. Ray and Tune are imported inside the functions.
 from __future__ import annotations
 
 import difflib
+import glob
 import json
 import os
+import pickletools
 import re
+import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -27,6 +30,17 @@ if TYPE_CHECKING:
 
 #: Seconds between progress tables; Tune's default of 5 s floods long runs.
 PROGRESS_INTERVAL_S = 30
+
+#: Where, in the experiment directory, the last good copy of each of Tune's
+#: state files is kept (see `keep_good_state`), and how often it is renewed.
+STATE_BACKUP_DIR = ".dve_last_good_state"
+STATE_BACKUP_INTERVAL_S = 1.0
+#: Tune's state files in the experiment directory: the trials
+#: (experiment_state-<time>.json, JSON) and the search algorithm's
+#: (basic-variant-state-<time>.json, a pickle despite its name); Tune's syncer
+#: copies both from the driver's staging directory in place.
+STATE_FILE_PATTERNS = ("experiment_state-*.json", "*-state-*.json")
+TUNER_FILE = "tuner.pkl"
 
 
 def resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, str]:
@@ -44,6 +58,7 @@ def resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, 
     found = {}
     for item in prepared:
         path = experiment_dir(item.storage_path, item.spec.name)
+        recover_state(path, item.spec.where)
         if tune.Tuner.can_restore(path):
             _check_resumed_trials(item, path)
             found[item.spec.name] = path
@@ -76,6 +91,142 @@ def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
             check_checkpoint_files(trial.checkpoint.path)
 
 
+def _state_files(path: str) -> list[str]:
+    names = set()
+    for pattern in STATE_FILE_PATTERNS:
+        names.update(os.path.basename(f) for f in glob.glob(os.path.join(path, pattern)))
+    return sorted(names)
+
+
+def _valid_json(path: str) -> bool:
+    """Whether `path` holds one whole JSON value (an interrupted rewrite leaves it empty or cut)."""
+    try:
+        with open(path, encoding="utf-8") as stream:
+            json.load(stream)
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def _whole(path: str) -> bool:
+    """Whether a state file of Tune's is whole: JSON for the trials, a pickle for the search."""
+    if os.path.basename(path).startswith("experiment_state-"):
+        return _valid_json(path)
+    return _valid_pickle(path)
+
+
+def _valid_pickle(path: str) -> bool:
+    """Whether `path` is a whole pickle, read opcode by opcode (nothing is unpickled)."""
+    try:
+        with open(path, "rb") as stream:
+            for _ in pickletools.genops(stream):
+                pass
+    except Exception:  # noqa: BLE001 (any parse error: cut short or not a pickle)
+        return False
+    return True
+
+
+def _replace_atomically(source: str, target: str) -> None:
+    """Copies `source` to `target` so that `target` is whole at every moment (rename)."""
+    partial = f"{target}.partial"
+    with open(source, "rb") as stream:
+        data = stream.read()
+    with open(partial, "wb") as stream:
+        stream.write(data)
+        stream.flush()
+        os.fsync(stream.fileno())
+    os.replace(partial, target)
+
+
+def keep_good_state(path: str, seen: dict[str, tuple[float, int]]) -> None:
+    """Copies each of Tune's state files at `path` that changed and is whole to STATE_BACKUP_DIR.
+
+    Tune rewrites experiment_state-*.json in place (its syncer copies the
+    driver's file to the storage path), so a kill during a write can leave
+    it empty or cut short; the copy here is only ever replaced by rename,
+    so it is always the last good state. `seen` holds (mtime, size) of the
+    files already copied. Local storage paths only (a URI is left to Tune).
+    """
+    if "://" in path or not os.path.isdir(path):
+        return
+    backup = os.path.join(path, STATE_BACKUP_DIR)
+    for name in _state_files(path):
+        live = os.path.join(path, name)
+        try:
+            stat = os.stat(live)
+        except OSError:
+            continue
+        key = (stat.st_mtime, stat.st_size)
+        if seen.get(name) == key or not _whole(live):
+            continue
+        os.makedirs(backup, exist_ok=True)
+        _replace_atomically(live, os.path.join(backup, name))
+        seen[name] = key
+
+
+def recover_state(path: str, where: str) -> None:
+    """Puts back the last good copy of each of Tune's state files that a kill left broken.
+
+    A tuner.pkl without any experiment_state file (a kill before Tune's
+    first save) is an error. A state file that is empty or cut short is
+    replaced by its copy in
+    STATE_BACKUP_DIR (with a warning naming both); without a good copy, an
+    experiment_state file is moved aside when an older good one remains
+    (Tune then reads that one), and otherwise --resume stops with an error
+    naming the file: nothing can be recovered from it. A broken tuner.pkl
+    (a kill at the run's very start, before any trial state) is an error too.
+    """
+    if "://" in path or not os.path.isdir(path):
+        return
+    tuner = os.path.join(path, TUNER_FILE)
+    if os.path.exists(tuner) and not _valid_pickle(tuner):
+        raise ExperimentError(
+            f"{where}: --resume: {tuner} is empty or cut short (the run was killed as it "
+            "started, before any trial state was saved): nothing can be recovered; start "
+            f"the experiment again without --resume after removing {path}"
+        )
+    backup = os.path.join(path, STATE_BACKUP_DIR)
+    saved = [n for n in _state_files(path) if n.startswith("experiment_state-")]
+    if os.path.exists(tuner) and not saved:
+        raise ExperimentError(
+            f"{where}: --resume: {path} has Tune's tuner.pkl but no experiment_state-*.json "
+            "(the run was killed before Tune first saved its trials): nothing can be "
+            f"recovered; start the experiment again without --resume after removing {path}"
+        )
+    for name in _state_files(path):
+        live = os.path.join(path, name)
+        if _whole(live):
+            continue
+        good = os.path.join(backup, name)
+        if _whole(good):
+            _replace_atomically(good, live)
+            when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(os.path.getmtime(good)))
+            print_warning(
+                f"--resume: {live} was empty or cut short (a kill while Tune wrote it); "
+                f"restored the last good copy, saved {when}, from {good}"
+            )
+            continue
+        others = [
+            other
+            for other in _state_files(path)
+            if other != name
+            and other.startswith("experiment_state-")
+            and _whole(os.path.join(path, other))
+        ]
+        if name.startswith("experiment_state-") and others:
+            os.replace(live, f"{live}.broken")
+            print_warning(
+                f"--resume: {live} was empty or cut short and no good copy was kept; "
+                f"moved it to {live}.broken, Tune resumes from {others[-1]}"
+            )
+            continue
+        raise ExperimentError(
+            f"{where}: --resume: {live} is empty or cut short (the run was killed while Tune "
+            "wrote it) and no good copy of it was kept: nothing can be recovered; start the "
+            f"experiment again without --resume after removing {path}"
+        )
+
+
 def resume_experiment(item: PreparedExperiment, path: str, verbose: int) -> tuple[ResultGrid, Any]:
     """Continues one experiment with `tune.Tuner.restore`.
 
@@ -96,7 +247,7 @@ def resume_experiment(item: PreparedExperiment, path: str, verbose: int) -> tupl
     )
     run_config = _restored_run_config(tuner)
     stop = run_config.stop if run_config is not None and isinstance(run_config.stop, dict) else {}
-    watch = trial_watch(stop or {})
+    watch = trial_watch(stop or {}, path)
     if run_config is not None:
         # The saved callbacks are unpickled copies: the summary needs one it can read.
         run_config.callbacks = [watch]
@@ -159,7 +310,7 @@ def run_experiment(item: PreparedExperiment, verbose: int) -> tuple[ResultGrid, 
     os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
     spec = item.spec
     reporter = _progress_reporter(item, experiment_dir(item.storage_path, spec.name))
-    watch = trial_watch(spec.stop)
+    watch = trial_watch(spec.stop, experiment_dir(item.storage_path, spec.name))
     tuner = tune.Tuner(
         item.algo_cls,
         param_space=item.algo_config,
@@ -238,7 +389,7 @@ def _reporter(experiment_path: str, **kwargs: Any) -> Any:
     return Reporter(**kwargs)
 
 
-def trial_watch(stop: dict[str, float]) -> Callback:
+def trial_watch(stop: dict[str, float], experiment_path: str | None = None) -> Callback:
     """A Tune callback for what Tune leaves unsaid, and for the summary.
 
     It warns when a stop key is missing from a trial's first result (Tune
@@ -248,7 +399,9 @@ def trial_watch(stop: dict[str, float]) -> Callback:
     and is None for a trial that failed while being built); and it keeps,
     per trial, the last result with training and with evaluation episodes:
     an evaluation runs only every `evaluation_interval` iterations, and an
-    iteration may end no episode at all.
+    iteration may end no episode at all. With `experiment_path`, it keeps
+    the last good copy of Tune's state files there (`keep_good_state`) at
+    most every STATE_BACKUP_INTERVAL_S seconds and at the experiment's end.
     """
     from ray.tune import Callback
 
@@ -257,6 +410,17 @@ def trial_watch(stop: dict[str, float]) -> Callback:
             self.failed_configs: dict[str, dict] = {}
             self.episodes: dict[str, dict[str, dict]] = {}
             self._seen: set[str] = set()
+            self._state_seen: dict[str, tuple[float, int]] = {}
+            self._next_backup = 0.0
+
+        def on_step_end(self, iteration: int, trials: list[Any], **info: Any) -> None:
+            if experiment_path is not None and time.monotonic() >= self._next_backup:
+                self._next_backup = time.monotonic() + STATE_BACKUP_INTERVAL_S
+                keep_good_state(experiment_path, self._state_seen)
+
+        def on_experiment_end(self, trials: list[Any], **info: Any) -> None:
+            if experiment_path is not None:
+                keep_good_state(experiment_path, self._state_seen)
 
         def on_trial_result(
             self, iteration: int, trials: list[Any], trial: Any, result: dict, **info: Any

@@ -55,3 +55,67 @@ def test_impala_iterations_with_the_dve_critic_and_l_cc_on(ray_session):
     assert results[-1]["dve"]["cc_active"] == 1.0
     assert any(not torch.equal(before[n], after[n]) for n in before)
     assert any(n.startswith("_value_head") and not torch.equal(before[n], after[n]) for n in before)
+
+
+def test_impala_whose_env_runners_always_fail_ends_with_the_envs_error(
+    ray_session, monkeypatch, tmp_path
+):
+    """Navigation targets absent from the scenes: the trial fails within the bound, with the error.
+
+    The env is built, but its first reset raises (no scene holds a target),
+    so every sample of the one env runner fails; RLlib only logs that and
+    puts the runner back before every iteration (restart_failed_env_runners),
+    and IMPALA would iterate at 0 env steps for ever. The bound is lowered
+    from NO_ENV_RUNNER_LIMIT_S's 60 s to keep the test short; the minimum
+    count of iterations is the real one.
+    """
+    import time
+
+    from dve_rllib.algorithms import dve_algorithm
+
+    limit = 8.0
+    monkeypatch.setattr(dve_algorithm, "NO_ENV_RUNNER_LIMIT_S", limit)
+    env_config = {
+        "backend": "miniworld",
+        "frame_width": 32,
+        "frame_height": 32,
+        "room_types": ["kitchen"],
+        # A kitchen target, but the scene holds only a bowl, a garbage can and a toaster.
+        "scenes": ["miniworld_kitchen_1"],
+        "targets": ["Fridge"],
+        "cache_dir": str(tmp_path / "lattices"),
+        "seed": 0,
+    }
+    model_config = {
+        "cnn_channels": (4, 8),
+        "lstm_cell_size": 16,
+        "max_seq_len": 16,
+        "nav_embed_dim": 8,
+        "nav_action_embed_dim": 4,
+    }
+    config = (
+        tiny_dveimpala_config(
+            seed=5, env="navigation", env_config=env_config, model_config=model_config
+        )
+        .env_runners(num_envs_per_env_runner=1)
+        .reporting(min_time_s_per_iteration=1)
+    )
+    algo = config.build_algo()
+    try:
+        started = time.monotonic()
+        results = []
+        with pytest.raises(dve_algorithm.NoEnvRunnerError) as caught:
+            for _ in range(300):  # far more iterations than the bound allows
+                results.append(algo.train())
+        took = time.monotonic() - started
+    finally:
+        algo.stop()
+    assert all(r["env_runners"].get("num_env_steps_sampled_lifetime", 0) == 0 for r in results)
+    assert len(results) + 1 >= dve_algorithm.NO_ENV_RUNNER_MIN_ITERATIONS
+    # The clock starts in the build; the bound plus one iteration (1 s) and the env probe.
+    assert limit - 5 <= took <= limit + 30, took
+    message = str(caught.value)
+    assert message.startswith("no env runner of 1 has sampled a step in "), message
+    assert "creating and resetting the env with this trial's env_config raises " in message
+    # The env's own error.
+    assert "ValueError: no scene among {'kitchen': ['miniworld_kitchen_1']} contains" in message
