@@ -8,6 +8,10 @@ tests/integration/held_rllib.py), so the kill never races the run's end;
 env-step count, the optimizer state (Adam's step count) and the L_CC switch
 go on from there, and the saved stop condition ends it. A copy of the killed
 experiment with a corrupted checkpoint file must be refused, naming the file.
+
+A second test SIGKILLs a run at 4 random moments (startup, Tune's first
+saves, the first iteration, the held second one, Tune's state writes),
+resuming after each kill; the last resume must complete the saved experiment.
 """
 
 from __future__ import annotations
@@ -72,8 +76,8 @@ SPEC = {
 HOLD_AT = 3
 # Tune saves its experiment state (which checkpoint each trial resumes from)
 # at most every 10 s by default; every 2 s here, so that the held run records
-# its second checkpoint soon. Not at every step ("0"): Tune rewrites the file
-# in place, and a kill in the middle of a rewrite leaves it empty.
+# its second checkpoint soon. (The kill test below saves at every step, "0",
+# so that its kills also land in Tune's in-place rewrites of the file.)
 ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "2", "DVE_TEST_HOLD_AT": str(HOLD_AT)}
 
 
