@@ -428,10 +428,10 @@ HANG_CASES = [
     ("resume-truncated-tuner-state", GOOD, (*TRAIN, "--resume"),
      "{tmp}/results/cartpole/tuner.pkl is empty or cut short"),
     ("resume-corrupted-state-json", GOOD, (*TRAIN, "--resume"),
-     "--resume: cannot read Tune's experiment state in {tmp}/results/cartpole "
-     "(experiment_state-*.json: JSONDecodeError"),
+     "{tmp}/results/cartpole/experiment_state-2026-01-01_00-00-00.json is empty or cut short "
+     "(the run was killed while Tune wrote it) and no good copy of it was kept"),
     ("resume-empty-state-json", GOOD, (*TRAIN, "--resume"),
-     "the file is damaged: train anew under another --storage-path"),
+     "nothing can be recovered; start the experiment again without --resume"),
     ("algo-env-unreachable-ray", None,
      ("train", "--algo", "PPO", "--env", "CartPole-v1", "--ray-address", "127.0.0.1:1"),
      "--ray-address 127.0.0.1:1: no Ray head answers"),
