@@ -107,17 +107,45 @@ class PickledTensor:
         self.stride = tuple(int(s) for s in stride)
 
     def numpy(self) -> np.ndarray:
-        """The tensor as a float32 array (decoded here, without torch)."""
+        """The tensor as a float32 array (decoded here, without torch).
+
+        ValueError unless every element's storage offset lies in the storage,
+        for strides of any sign (a negative one reaches below the tensor's
+        storage_offset): the view is made from raw pointers, and one element
+        out of bounds would read the heap.
+        """
         flat = decode_torch_storage(self.storage.data)
-        last = self.storage_offset + sum(
-            (n - 1) * s for n, s in zip(self.size, self.stride, strict=True)
-        )
-        if min(self.size, default=1) > 0 and not 0 <= last < flat.size:
-            raise ValueError("pickled tensor: its size and stride exceed its storage")
+        if min(self.size, default=0) < 0 or self.storage_offset < 0:
+            raise ValueError(
+                f"pickled tensor: size {self.size} and storage offset {self.storage_offset} "
+                "must be >= 0"
+            )
+        if len(self.stride) != len(self.size):
+            raise ValueError(
+                f"pickled tensor: {len(self.size)} sizes but {len(self.stride)} strides"
+            )
+        if 0 in self.size:
+            return np.zeros(self.size, np.float32)  # no element: nothing is read
+        # Along a dimension of n elements, stride s reaches offsets 0..(n-1)*s
+        # from the start, below it when s < 0: the lowest and the highest offset
+        # of any element are these sums.
+        reach = [(n - 1) * s for n, s in zip(self.size, self.stride, strict=True)]
+        lowest = self.storage_offset + sum(min(0, r) for r in reach)
+        highest = self.storage_offset + sum(max(0, r) for r in reach)
+        if lowest < 0 or highest >= flat.size:
+            raise ValueError(
+                f"pickled tensor: size {self.size}, stride {self.stride} and storage offset "
+                f"{self.storage_offset} reach elements {lowest}..{highest}, outside its storage "
+                f"of {flat.size}"
+            )
         view = np.lib.stride_tricks.as_strided(
             flat[self.storage_offset :],
             self.size,
-            tuple(s * flat.itemsize for s in self.stride),
+            # A dimension of one element never moves: its stride (any integer) is not used.
+            tuple(
+                s * flat.itemsize if n > 1 else 0
+                for n, s in zip(self.size, self.stride, strict=True)
+            ),
             writeable=False,
         )
         return view.astype(np.float32, copy=True)
