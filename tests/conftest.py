@@ -39,6 +39,9 @@ os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 _TOKEN_DIR = tempfile.mkdtemp(prefix="dve_ray_auth_")
 atexit.register(shutil.rmtree, _TOKEN_DIR, True)
 token_authentication(token_path=Path(_TOKEN_DIR) / "auth_token")
+# The key that signs checkpoints (dve_manifest.json), private to the session like
+# the token: the trials (Ray workers) and the `rllib` subprocesses inherit it.
+os.environ.setdefault("DVE_CHECKPOINT_KEY_PATH", str(Path(_TOKEN_DIR) / "checkpoint_key"))
 
 
 @pytest.fixture(scope="session")

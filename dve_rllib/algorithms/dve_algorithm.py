@@ -10,6 +10,7 @@ use the same switch.
 
 from __future__ import annotations
 
+import logging
 import math
 
 from ray.rllib.utils.metrics import (
@@ -21,6 +22,8 @@ from ray.rllib.utils.metrics import (
 )
 
 from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
+
+logger = logging.getLogger(__name__)
 
 CC_STATE_KEY = "dve_cc_schedule"
 RESULTS_KEY = "dve"
@@ -66,6 +69,26 @@ class DVEAlgorithmMixin:
             self._cc_schedule.set_state(state[CC_STATE_KEY])
             self._push_cc_state()
 
+    def save_to_path(self, path=None, *, state=None, filesystem=None, use_msgpack=False) -> str:
+        """RLlib's save, then the checkpoint's signed manifest (Tune's checkpoints come here too).
+
+        ``dve_manifest.json`` holds every file's SHA-256 and an HMAC with the
+        checkpoint key of the machine this runs on (the trial's node under
+        Tune: see docs/scaling.md); ``rllib evaluate`` and ``--resume`` check
+        it before unpickling anything. A checkpoint written straight to a
+        remote filesystem (a URI) is not signed: Tune writes locally first.
+        """
+        from dve_rllib.analysis.checkpoints import write_manifest
+
+        written = super().save_to_path(
+            path, state=state, filesystem=filesystem, use_msgpack=use_msgpack
+        )
+        if _is_local(written, filesystem):
+            write_manifest(written)
+        else:
+            logger.warning("%s: a checkpoint on a remote filesystem is not signed", written)
+        return written
+
     def _push_cc_state(self) -> None:
         active, step = self._cc_schedule.active, self._cc_schedule.switch_env_step
         self.learner_group.foreach_learner(lambda learner: learner.set_cc_state(active, step))
@@ -85,6 +108,14 @@ def navigation_efficiencies(result: dict) -> dict[str, float]:
             )
             out[f"{name}_navigation_efficiency_x1e-2"] = efficiency * NAV_EFFICIENCY_DISPLAY_SCALE
     return out
+
+
+def _is_local(path: str, filesystem) -> bool:
+    if filesystem is not None:
+        import pyarrow.fs
+
+        return isinstance(filesystem, pyarrow.fs.LocalFileSystem)
+    return "://" not in str(path)
 
 
 def _or_minus_one(value: int | None) -> int:

@@ -4,14 +4,24 @@ A checkpoint is the directory ``Algorithm.save_to_path`` writes (Tune's
 ``checkpoint_NNNNNN`` of a trial); RLlib's checkpoint layout (file names,
 component paths) is read from RLlib's own constants. Imports RLlib only
 inside the functions that need it.
+
+A checkpoint is code: RLlib's files are pickles, and unpickling one runs
+whatever it names. So the project's algorithms sign what they save
+(:func:`write_manifest`: ``dve_manifest.json``, the SHA-256 of every file
+and an HMAC-SHA256 over them keyed with this machine's checkpoint key, a
+private file like Ray's auth token), and the commands that load a checkpoint
+call :func:`verify_checkpoint` before anything in it is unpickled.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import os
 import pickle
 import re
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -119,6 +129,22 @@ def _latest_checkpoint(trial: Path) -> Path:
     return checkpoints[-1]
 
 
+def checkpoints_under(path: str | os.PathLike) -> list[Path]:
+    """Every checkpoint of a trial directory or of an experiment directory's trials.
+
+    Paths that are neither give none (the command that reads them names the problem).
+    """
+    path = Path(path).expanduser().resolve()
+    if not path.is_dir():
+        return []
+    if (path / ctor_file_name()).is_file():
+        return [path]
+    if _is_trial_dir(path):
+        return trial_checkpoints(path)
+    trials = sorted(p for p in path.iterdir() if p.is_dir() and _is_trial_dir(p))
+    return [checkpoint for trial in trials for checkpoint in trial_checkpoints(trial)]
+
+
 def _require_dir(path: Path) -> None:
     if not path.exists():
         raise AnalysisError(f"{path}: no such checkpoint")
@@ -167,15 +193,242 @@ def _config_dict(ctor: dict[str, Any]) -> dict[str, Any]:
 #: The files that make a directory an RLlib algorithm checkpoint.
 CHECKPOINT_MARKERS = ("rllib_checkpoint.json", "class_and_ctor_args.pkl")
 
+#: The project's signed list of a checkpoint's files, written beside RLlib's.
+MANIFEST_NAME = "dve_manifest.json"
+MANIFEST_FORMAT = "dve_rllib checkpoint manifest 1"
+#: Overrides where the checkpoint key is (the tests keep one per session).
+KEY_PATH_ENV = "DVE_CHECKPOINT_KEY_PATH"
+#: What ``rllib`` says to do with a checkpoint that fails verification.
+TRUST_HINT = (
+    "a checkpoint is code (pickles run when loaded): load it only if it comes from a "
+    "source you trust, then pass --trust-checkpoint"
+)
+
+
+def default_key_path() -> Path:
+    """Where this machine's checkpoint key is: $DVE_CHECKPOINT_KEY_PATH, else in ~/.config."""
+    override = os.environ.get(KEY_PATH_ENV)
+    if override:
+        return Path(override).expanduser()
+    config_home = os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config"
+    return Path(config_home) / "dve_rllib" / "checkpoint_key"
+
+
+def checkpoint_key(create: bool = False) -> bytes | None:
+    """This machine's checkpoint key (32 random bytes as 64 hex digits, a mode-0600 file).
+
+    ``create``: a missing key file is made, atomically (linked into place
+    from a private temporary file), so trials saving at the same moment on
+    one node agree on one key. Without ``create`` a missing key gives None.
+    """
+    path = default_key_path()
+    if not path.is_file() and create:
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        temporary = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}")
+        descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            with os.fdopen(descriptor, "w") as stream:
+                stream.write(secrets.token_hex(32) + "\n")
+            try:
+                os.link(temporary, path)  # fails if another process made it first: use theirs
+            except FileExistsError:
+                pass
+        finally:
+            temporary.unlink(missing_ok=True)
+    if not path.is_file():
+        return None
+    key = path.read_text(encoding="utf-8").strip()
+    if not key:
+        raise AnalysisError(
+            f"{path}: the checkpoint key file is empty; delete it to make a new one"
+        )
+    return key.encode("utf-8")
+
+
+def _sha256(file: Path) -> str:
+    digest = hashlib.sha256()
+    with file.open("rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _signed_bytes(files: dict[str, str]) -> bytes:
+    """What the HMAC covers: the format and every file's digest, canonically."""
+    body = {"format": MANIFEST_FORMAT, "files": dict(sorted(files.items()))}
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+
+def _all_files(root: Path) -> dict[str, Path]:
+    return {
+        file.relative_to(root).as_posix(): file
+        for file in sorted(root.rglob("*"))
+        if file.is_file() and file.name != MANIFEST_NAME
+    }
+
+
+def write_manifest(path: str | os.PathLike[str]) -> Path:
+    """Signs the checkpoint at `path`: writes its ``dve_manifest.json``; returns that file.
+
+    The manifest holds the SHA-256 of every file of the checkpoint and an
+    HMAC-SHA256 of them with this machine's checkpoint key (made on first
+    use). The project's algorithms call it after every save; call it
+    yourself only for a checkpoint you trust (one of RLlib's own algorithms
+    you trained, say). RLlib ignores the file.
+    """
+    root = Path(path)
+    key = checkpoint_key(create=True)
+    files = {name: _sha256(file) for name, file in _all_files(root).items()}
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "files": dict(sorted(files.items())),
+        "hmac_sha256": hmac.new(key, _signed_bytes(files), hashlib.sha256).hexdigest(),
+    }
+    target = root / MANIFEST_NAME
+    temporary = root / f".{MANIFEST_NAME}.tmp"
+    temporary.write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    os.replace(temporary, target)  # a reader never sees half a manifest
+    return target
+
+
+def _component_names() -> frozenset[str]:
+    """The subdirectories RLlib restores components from (its COMPONENT_* names)."""
+    import ray.rllib.core as core
+
+    return frozenset(value for name, value in vars(core).items() if name.startswith("COMPONENT_"))
+
+
+def _top_level_names() -> frozenset[str]:
+    """The files RLlib reads at the top of an algorithm checkpoint (its own names)."""
+    from ray.rllib.algorithms.algorithm import Algorithm
+
+    state = Algorithm.STATE_FILE_NAME
+    return frozenset(
+        {
+            Algorithm.CLASS_AND_CTOR_ARGS_FILE_NAME,
+            Algorithm.METADATA_FILE_NAME,
+            f"{state}.pkl",
+            f"{state}.msgpack",
+        }
+    )
+
+
+def rllib_reads(relative: str) -> bool:
+    """Whether RLlib's restore may read this file of a checkpoint (a path relative to it).
+
+    RLlib reads its named files at the top (metadata, class_and_ctor_args.pkl,
+    the algorithm's state) and everything in a component's directory (named
+    by its COMPONENT_* constants, nested, module directories included); it
+    never opens other files or directories, such as a user's notes/.
+    """
+    parts = Path(relative).parts
+    if len(parts) == 1:
+        return relative in _top_level_names()
+    return parts[0] in _component_names()
+
+
+def verify_checkpoint(path: str | os.PathLike[str], *, trust: bool = False) -> list[str]:
+    """Checks a checkpoint against its signed manifest, before anything is unpickled.
+
+    Refused (AnalysisError, one line naming the file and what to do): a
+    directory that is not an RLlib checkpoint; a missing or unreadable
+    manifest; a manifest whose HMAC is not this machine's key's (written
+    elsewhere, or edited); a file RLlib reads that is missing, differs from
+    its digest (truncated, altered: "corrupted checkpoint file") or is not in
+    the manifest (added). With ``trust`` the same problems are returned as
+    warnings instead, for the caller to show, and the checkpoint is used.
+    Files RLlib never reads (notes/, say) are not opened. Nothing here
+    unpickles.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise AnalysisError(f"{root}: no such checkpoint directory")
+    missing = [name for name in CHECKPOINT_MARKERS if not (root / name).is_file()]
+    if missing:
+        raise AnalysisError(
+            f"{root}: not an RLlib algorithm checkpoint (no {missing[0]}; pass a "
+            "checkpoint_NNNNNN directory or the trial directory that holds them)"
+        )
+    problems = _manifest_problems(root)
+    if problems and not trust:
+        raise AnalysisError(problems[0])
+    return problems
+
+
+def _manifest_problems(root: Path) -> list[str]:
+    manifest_file = root / MANIFEST_NAME
+    if not manifest_file.is_file():
+        return [
+            f"{root}: no {MANIFEST_NAME}, the digests dve_rllib signs when it saves a "
+            f"checkpoint (one of another program or of an older dve_rllib); {TRUST_HINT}"
+        ]
+    try:
+        manifest = json.loads(manifest_file.read_text(encoding="utf-8"))
+        files = manifest["files"]
+        signature = manifest["hmac_sha256"]
+        if manifest.get("format") != MANIFEST_FORMAT or not (
+            isinstance(files, dict)
+            and all(isinstance(k, str) and isinstance(v, str) for k, v in files.items())
+            and isinstance(signature, str)
+        ):
+            raise ValueError(f"not a {MANIFEST_FORMAT!r}")
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+        return [f"{manifest_file}: unreadable checkpoint manifest ({err}); {TRUST_HINT}"]
+    key_path = default_key_path()
+    key = checkpoint_key()
+    if key is None:
+        return [
+            f"{manifest_file}: signed on another machine (this one has no checkpoint key at "
+            f"{key_path}); copy the key of the machine that wrote it there (mode 0600), or: "
+            f"{TRUST_HINT}"
+        ]
+    expected = hmac.new(key, _signed_bytes(files), hashlib.sha256).hexdigest()
+    if not hmac.compare_digest(expected, signature):
+        return [
+            f"{manifest_file}: not signed with this machine's checkpoint key ({key_path}): "
+            f"written elsewhere or edited; {TRUST_HINT}"
+        ]
+    problems = []
+    present = {name for name in _all_files(root) if rllib_reads(name)}
+    for name, digest in files.items():
+        file = root / name
+        if not rllib_reads(name):
+            continue  # RLlib never opens it: neither its absence nor its bytes matter
+        if not file.is_file():
+            problems.append(
+                f"{file}: missing from the checkpoint ({MANIFEST_NAME} lists it); restore from "
+                f"an earlier checkpoint of {root.parent} or delete {root.name}"
+            )
+        elif not hmac.compare_digest(_sha256(file), digest):
+            problems.append(
+                f"{file}: corrupted checkpoint file (its SHA-256 differs from the one "
+                f"{MANIFEST_NAME} recorded when it was saved: truncated or altered); restore "
+                f"from an earlier checkpoint of {root.parent} or delete {root.name}"
+            )
+    for name in sorted(present - set(files)):
+        problems.append(
+            f"{root / name}: not in {MANIFEST_NAME} but read by RLlib: added after the "
+            f"checkpoint was saved; remove it, or: {TRUST_HINT}"
+        )
+    return problems
+
+
+def state_files(root: Path) -> list[Path]:
+    """The files of a checkpoint that RLlib reads, in order (see :func:`rllib_reads`)."""
+    return [file for name, file in _all_files(root).items() if rllib_reads(name)]
+
 
 def check_checkpoint_files(path: str | os.PathLike[str]) -> None:
-    """Reads every state file of an RLlib checkpoint; AnalysisError naming the bad one.
+    """Reads every file of a checkpoint that RLlib reads; AnalysisError naming the bad one.
 
-    RLlib reads a checkpoint inside the trial (or the evaluation) and a
-    truncated or overwritten file there ends in a remote traceback about
-    pickle, far from the file. Its files are pickles (`*.pkl`, RLlib's
-    default), msgpack (`*.msgpack`, with `use_msgpack`) and JSON metadata;
-    reading each one here costs a fraction of a second for a CNN-LSTM agent.
+    Call it only on a verified or trusted checkpoint (:func:`verify_checkpoint`):
+    it unpickles. RLlib reads a checkpoint inside the trial (or the
+    evaluation) and a truncated or overwritten file there ends in a remote
+    traceback about pickle, far from the file. Its files are pickles
+    (`*.pkl`, RLlib's default), msgpack (`*.msgpack`, with `use_msgpack`)
+    and JSON metadata; only those RLlib reads are opened (not, say, a
+    notes/x.pkl beside them); reading each costs a fraction of a second for
+    a CNN-LSTM agent.
     """
     root = Path(path)
     if not root.is_dir():
@@ -186,7 +439,7 @@ def check_checkpoint_files(path: str | os.PathLike[str]) -> None:
             f"{root}: not an RLlib checkpoint (no {missing[0]}); expected a checkpoint_NNNNNN "
             "directory written by Algorithm.save_to_path or Tune"
         )
-    for file in sorted(p for p in root.rglob("*") if p.is_file()):
+    for file in state_files(root):
         try:
             if file.suffix == ".pkl":
                 with file.open("rb") as stream:

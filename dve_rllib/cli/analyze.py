@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from dve_rllib.analysis.errors import AnalysisError
 from dve_rllib.analysis.mixtures import COVARIANCE_TYPES, DEFAULT_N_INIT  # numpy only
 from dve_rllib.cli import common
 
@@ -148,7 +149,10 @@ def _explore(args: argparse.Namespace) -> bool:
 
 
 def _dveppo_checkpoint(more: str = "") -> argparse.ArgumentParser:
-    return common.checkpoint_parent(f"a checkpoint_NNNNNN directory of a DVEPPO trial{more}")
+    """CHECKPOINT and --trust-checkpoint (the analyses that load a checkpoint verify it)."""
+    parent = common.checkpoint_parent(f"a checkpoint_NNNNNN directory of a DVEPPO trial{more}")
+    common.add_trust_checkpoint(parent)
+    return parent
 
 
 def _true_values_file() -> argparse.ArgumentParser:
@@ -418,6 +422,7 @@ ANALYSES: tuple[Analysis, ...] = (
             common.num_envs_parent(4, "envs played in one batch (default %(default)s)"),
             common.seed_parent("seed of the episodes and the sampled actions"),
             common.out_dir_parent(),
+            common.trust_checkpoint_parent(),
         ],
         arguments=(
             arg(
@@ -490,6 +495,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 def run_analysis(analysis: Analysis, args: argparse.Namespace) -> int:
     """Runs one ``rllib analyze`` command: calls its function, prints what it wrote."""
+    if hasattr(args, "trust_checkpoint"):  # it loads checkpoints: verified before unpickling
+        common.verified_checkpoints(_loaded_checkpoints(args), args.trust_checkpoint)
     module, _, name = analysis.function.partition(":")
     function = getattr(importlib.import_module(module), name)
     positional = [getattr(args, attribute) for attribute in analysis.positional]
@@ -507,6 +514,23 @@ def run_analysis(analysis: Analysis, args: argparse.Namespace) -> int:
     if analysis.show is not None:
         analysis.show(report, args)
     return _written(written)
+
+
+def _loaded_checkpoints(args: argparse.Namespace) -> list[Path]:
+    """The checkpoints the command will load: its CHECKPOINT, or every one of its trials.
+
+    A path that is no checkpoint gives none: the analysis names that problem
+    itself, in its own order (its --out first), before it unpickles anything.
+    """
+    from dve_rllib.analysis.checkpoints import checkpoints_under, ctor_file_name, resolve_checkpoint
+
+    if getattr(args, "checkpoint", None) is not None:
+        try:
+            checkpoint = resolve_checkpoint(args.checkpoint)
+        except AnalysisError:
+            return []
+        return [checkpoint] if (checkpoint / ctor_file_name()).is_file() else []
+    return [c for path in getattr(args, "trials", None) or () for c in checkpoints_under(path)]
 
 
 def _say(line: str) -> None:

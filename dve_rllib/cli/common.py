@@ -143,6 +143,32 @@ def checkpoint_parent(help: str) -> argparse.ArgumentParser:
     return parent
 
 
+def trust_checkpoint_parent() -> argparse.ArgumentParser:
+    """``--trust-checkpoint``: load a checkpoint that fails verification, with a warning."""
+    parent = argparse.ArgumentParser(add_help=False)
+    add_trust_checkpoint(parent)
+    return parent
+
+
+def add_trust_checkpoint(parser: argparse.ArgumentParser, what: str = "the checkpoint") -> None:
+    parser.add_argument(
+        "--trust-checkpoint",
+        action="store_true",
+        help=f"load {what} even if it fails verification (no dve_manifest.json, written on "
+        "another machine, files changed since it was saved), with a warning. A checkpoint "
+        "is code: its pickles run when loaded; pass this only for one from a trusted source",
+    )
+
+
+def verified_checkpoints(paths: list[Path], trust: bool) -> None:
+    """Verifies each checkpoint before anything in it is unpickled; warnings if trusted."""
+    from dve_rllib.analysis.checkpoints import verify_checkpoint
+
+    for path in paths:
+        for problem in verify_checkpoint(path, trust=trust):
+            print_warning(f"{problem} (loading it anyway: --trust-checkpoint)")
+
+
 def episodes_parent(default: int) -> argparse.ArgumentParser:
     """``--episodes N``: how many episodes to play."""
     parent = argparse.ArgumentParser(add_help=False)

@@ -38,6 +38,14 @@ settings, --split, --seed and --episodes, so checkpoints are compared on the
 same episodes. --levels, --per-level and --gif are ProcGen's; --split is the
 navigation env's. To pick a run's best checkpoint on val and report it on
 test, see `rllib analyze navigation-select`.
+
+A checkpoint is code: RLlib's files are pickles, which run what they name
+when loaded. Evaluate only checkpoints from a source you trust. Before
+anything is unpickled, the checkpoint is checked against the dve_manifest.json
+that dve_rllib signed when it saved it (SHA-256 digests and an HMAC with this
+machine's key, ~/.config/dve_rllib/checkpoint_key): one without it, written on
+another machine, or with a file RLlib reads changed since, is refused unless
+--trust-checkpoint is given.
 """
 
 EPILOG = """\
@@ -71,6 +79,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
             common.deterministic_parent(),
             common.seed_parent("seed of the level sequence and the actions"),
             common.ray_parent(),
+            common.trust_checkpoint_parent(),
         ],
     )
     parser.add_argument(
@@ -124,9 +133,12 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = resolve_checkpoint(args.checkpoint)
     if checkpoint != args.checkpoint.expanduser().resolve():
         print(f"{args.checkpoint}: using its latest checkpoint, {checkpoint}")
+    # A checkpoint is code (pickles): its signed manifest is checked before
+    # anything in it is unpickled, read_checkpoint's class file included.
+    common.verified_checkpoints([checkpoint], args.trust_checkpoint)
     info = read_checkpoint(checkpoint)
     # RLlib reads the state files deep inside the restore, where a truncated
-    # one ends in a pickle traceback: name the file instead.
+    # one ends in a pickle traceback: name the file instead (only RLlib's files).
     check_checkpoint_files(checkpoint)
     # Before the "evaluating" line: an option of the other env is refused at once.
     check_options(

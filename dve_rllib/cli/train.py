@@ -93,7 +93,10 @@ Without --ray-address, Ray runs locally and listens on 127.0.0.1 only.
 --resume continues the experiments saved under the storage path with
 Tune's restore: unfinished and failed trials go on from their last
 checkpoint (weights, optimizer, lifetime counters, the L_CC switch), with
-the saved config and stop criteria; finished trials stay finished.
+the saved config and stop criteria; finished trials stay finished. A
+checkpoint is code (pickles): each one resumed from is first checked against
+the dve_manifest.json signed when it was saved (this machine's checkpoint
+key), and one that fails is refused unless --trust-checkpoint is given.
 """
 
 _EPILOG = """\
@@ -166,6 +169,7 @@ def options_parent() -> argparse.ArgumentParser:
         "the saved config and stop criteria (so --stop, --config and the checkpoint and "
         "sample flags are refused); experiments never started run from the beginning",
     )
+    common.add_trust_checkpoint(parent, "the checkpoints --resume continues from")
     parent.add_argument(
         "-v",
         "--verbose",
@@ -263,7 +267,7 @@ def train_experiments(data: Any, source: str, args: argparse.Namespace) -> int:
         )
         if problem:
             raise UsageError(problem)
-    resumable = runner.resumable(prepared, source) if args.resume else {}
+    resumable = runner.resumable(prepared, source, args.trust_checkpoint) if args.resume else {}
 
     # Piped or redirected to a file, stdout is block-buffered: progress of a
     # long run would only appear at its end.

@@ -178,6 +178,7 @@ def run(
     *,
     name: str | None = None,
     resume: bool = False,
+    trust_checkpoint: bool = False,
     verbose: int = 1,
     summary: bool = True,
     **overrides: Any,
@@ -199,6 +200,9 @@ def run(
             unfinished and failed trials go on from their last checkpoint with
             the saved config and stop criteria, so only ``storage_path`` may be
             overridden. Nothing saved there is an error.
+        trust_checkpoint: With `resume`, continue from checkpoints that fail
+            verification against their signed manifest (warnings instead of
+            an error), as ``--trust-checkpoint``: a checkpoint is code.
         verbose: Tune's verbosity (0 silent, 1 the progress table, 2 trial
             starts and ends, 3 every result).
         summary: Print the end-of-run summary of `rllib train` (returns,
@@ -247,7 +251,7 @@ def run(
         if problem:
             raise ExperimentError(problem)
     if resume:
-        path = runner.resumable([item], item.spec.source)[item.spec.name]
+        path = runner.resumable([item], item.spec.source, trust_checkpoint)[item.spec.name]
         results, watch = runner.resume_experiment(item, path, verbose=verbose)
     else:
         results, watch = runner.run_experiment(item, verbose=verbose)

@@ -29,13 +29,16 @@ if TYPE_CHECKING:
 PROGRESS_INTERVAL_S = 30
 
 
-def resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, str]:
+def resumable(
+    prepared: Sequence[PreparedExperiment], source: str, trust_checkpoint: bool = False
+) -> dict[str, str]:
     """The experiments that --resume continues: name -> experiment directory.
 
     Each one is checked before Ray starts: Tune's state must be there
     (`Tuner.can_restore`), the file must name the algorithm it was run with,
     and the checkpoint each unfinished or failed trial continues from must
-    be readable. Experiments of the file without saved state (the run ended
+    be verified against its signed manifest (or `trust_checkpoint` given:
+    then its problems are warnings) and readable. Experiments of the file without saved state (the run ended
     before it reached them) start from the beginning; if none has any, the
     path is wrong, and that is an error.
     """
@@ -45,7 +48,7 @@ def resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, 
     for item in prepared:
         path = experiment_dir(item.storage_path, item.spec.name)
         if tune.Tuner.can_restore(path):
-            _check_resumed_trials(item, path)
+            _check_resumed_trials(item, path, trust_checkpoint)
             found[item.spec.name] = path
     if not found:
         paths = ", ".join(experiment_dir(item.storage_path, item.spec.name) for item in prepared)
@@ -58,11 +61,12 @@ def resumable(prepared: Sequence[PreparedExperiment], source: str) -> dict[str, 
     return found
 
 
-def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
+def _check_resumed_trials(item: PreparedExperiment, path: str, trust: bool) -> None:
     """Checks what Tune would resume at `path`: the algorithm and the trials' checkpoints."""
     from ray.tune import ExperimentAnalysis
 
-    from dve_rllib.analysis.checkpoints import check_checkpoint_files
+    from dve_rllib.analysis.checkpoints import check_checkpoint_files, verify_checkpoint
+    from dve_rllib.experiments.output import print_warning
 
     trials = ExperimentAnalysis(path).trials
     names = {trial.trainable_name for trial in trials}
@@ -73,6 +77,9 @@ def _check_resumed_trials(item: PreparedExperiment, path: str) -> None:
         )
     for trial in trials:
         if trial.status != "TERMINATED" and trial.checkpoint is not None:
+            # A checkpoint is code: verified before anything in it is unpickled.
+            for problem in verify_checkpoint(trial.checkpoint.path, trust=trust):
+                print_warning(f"{problem} (resuming from it anyway: --trust-checkpoint)")
             check_checkpoint_files(trial.checkpoint.path)
 
 

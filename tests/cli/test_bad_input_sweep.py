@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from dve_rllib.analysis.checkpoints import write_manifest
 from tests.cli.in_process import GOOD, rllib
 
 DVE = """\
@@ -185,6 +186,7 @@ def make_inputs(tmp: Path, yaml_text: str | None) -> None:
     with (corrupted / "class_and_ctor_args.pkl").open("wb") as stream:
         pickle.dump({"class": PPO, "ctor_args_and_kwargs": ((PPOConfig(),), {})}, stream)
     (corrupted / "learner_group" / "learner" / "state.pkl").write_bytes(b"\x80\x05\x95garbage")
+    write_manifest(corrupted)  # signed: the unpickling check (not the digests) finds it
 
 
 def fill(text: str, tmp: Path) -> str:

@@ -8,6 +8,7 @@ import pickle
 
 import pytest
 
+from dve_rllib.analysis.checkpoints import write_manifest
 from dve_rllib.cli import evaluate as evaluate_command
 from tests.cli.in_process import rllib
 
@@ -25,6 +26,7 @@ def fake_checkpoint(path, env, algorithm="DVEPPO", **config):
     }
     with (path / "class_and_ctor_args.pkl").open("wb") as stream:
         pickle.dump(ctor, stream)
+    write_manifest(path)  # signed with the session's key, as the project's saves are
     return path
 
 
