@@ -132,13 +132,12 @@ def _latest_checkpoint(trial: Path) -> Path:
 def checkpoints_under(path: str | os.PathLike) -> list[Path]:
     """Every checkpoint of a trial directory or of an experiment directory's trials.
 
-    Paths that are neither give none (the command that reads them names the problem).
+    Paths that are neither (a checkpoint itself included) give none: the
+    command that reads them names the problem.
     """
     path = Path(path).expanduser().resolve()
-    if not path.is_dir():
+    if not path.is_dir() or (path / ctor_file_name()).is_file():
         return []
-    if (path / ctor_file_name()).is_file():
-        return [path]
     if _is_trial_dir(path):
         return trial_checkpoints(path)
     trials = sorted(p for p in path.iterdir() if p.is_dir() and _is_trial_dir(p))

@@ -154,10 +154,14 @@ def test_a_payload_beside_rllibs_files_is_never_unpickled(tmp_path, capsys, trus
 
 def test_an_unsigned_checkpoint_is_refused_by_evaluate_and_analyze(tmp_path, capsys):
     marker = tmp_path / "payload_ran"
-    checkpoint = hand_made(tmp_path / "checkpoint_000001", sign=False)
+    trial = tmp_path / "DVEPPO_procgen_00000"
+    checkpoint = hand_made(trial / "checkpoint_000001", sign=False)
+    (trial / "params.json").write_text("{}")
     (checkpoint / STATE).write_bytes(pickle.dumps(Payload(marker)))
     for argv in (
         ["evaluate", str(checkpoint)],
+        ["evaluate", str(trial)],
+        ["analyze", "navigation-select", str(tmp_path), "--out", str(tmp_path / "out")],
         ["analyze", "decompose", str(checkpoint), "--out", str(tmp_path / "out")],
         ["analyze", "true-values", str(checkpoint), "--out", str(tmp_path / "out")],
     ):

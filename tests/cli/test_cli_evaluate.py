@@ -129,9 +129,14 @@ def ppo_checkpoint(ray_session, tmp_path):
     )
     try:
         algo.train()
-        return algo.save_to_path(str(tmp_path / "ppo_checkpoint"))
+        path = algo.save_to_path(str(tmp_path / "ppo_checkpoint"))
     finally:
         algo.stop()
+    # RLlib's PPO does not sign its checkpoints; this one is ours, so trusted: signed.
+    from dve_rllib.analysis.checkpoints import write_manifest
+
+    write_manifest(path)
+    return path
 
 
 @pytest.mark.slow
