@@ -98,3 +98,36 @@ def test_lower_layers_do_not_import_the_package_root(layer):
         if (names := _root_names_imported(path))
     }
     assert offenders == {}
+
+
+def _dve_modules_imported(path: Path) -> set[str]:
+    """Every dve_rllib module ``path`` imports, at the top or inside a function."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if alias.name.startswith("dve_rllib.")}
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("dve_rllib."):
+            found.add(node.module)
+    return found
+
+
+@pytest.mark.parametrize(
+    "layer, forbidden",
+    [
+        ("algorithms", ("dve_rllib.analysis", "dve_rllib.cli", "dve_rllib.experiments")),
+        ("connectors", ("dve_rllib.analysis", "dve_rllib.cli", "dve_rllib.experiments")),
+        ("models", ("dve_rllib.algorithms", "dve_rllib.analysis", "dve_rllib.cli")),
+        ("envs", ("dve_rllib.models", "dve_rllib.algorithms", "dve_rllib.analysis")),
+        ("experiments", ("dve_rllib.cli",)),
+        ("analysis", ("dve_rllib.cli",)),
+    ],
+)
+def test_no_import_runs_upwards_even_inside_a_function(layer, forbidden):
+    # A function-level import hides from the fresh-interpreter test above
+    # until the function runs; the source shows it.
+    offenders = {}
+    for path in sorted((PACKAGE / layer).rglob("*.py")):
+        upward = sorted(m for m in _dve_modules_imported(path) if m.startswith(forbidden))
+        if upward:
+            offenders[str(path.relative_to(PACKAGE))] = upward
+    assert offenders == {}

@@ -10,6 +10,7 @@ use the same switch.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -22,6 +23,8 @@ from ray.rllib.utils.metrics import (
 )
 
 from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
+
+logger = logging.getLogger(__name__)
 
 CC_STATE_KEY = "dve_cc_schedule"
 RESULTS_KEY = "dve"
@@ -136,6 +139,26 @@ class DVEAlgorithmMixin:
             self._cc_schedule.set_state(state[CC_STATE_KEY])
             self._push_cc_state()
 
+    def save_to_path(self, path=None, *, state=None, filesystem=None, use_msgpack=False) -> str:
+        """RLlib's save, then the checkpoint's signed manifest (Tune's checkpoints come here too).
+
+        ``dve_manifest.json`` holds every file's SHA-256 and an HMAC with the
+        checkpoint key of the machine this runs on (the trial's node under
+        Tune: see docs/scaling.md); ``rllib evaluate`` and ``--resume`` check
+        it before unpickling anything. A checkpoint written straight to a
+        remote filesystem (a URI) is not signed: Tune writes locally first.
+        """
+        from dve_rllib.checkpoint_manifest import write_manifest
+
+        written = super().save_to_path(
+            path, state=state, filesystem=filesystem, use_msgpack=use_msgpack
+        )
+        if _is_local(written, filesystem):
+            write_manifest(written)
+        else:
+            logger.warning("%s: a checkpoint on a remote filesystem is not signed", written)
+        return written
+
     def _push_cc_state(self) -> None:
         active, step = self._cc_schedule.active, self._cc_schedule.switch_env_step
         self.learner_group.foreach_learner(lambda learner: learner.set_cc_state(active, step))
@@ -171,34 +194,46 @@ def env_creation_error(env: object, env_config: dict) -> str | None:
     """
     import ray
 
-    from dve_rllib.experiments.report import root_cause
-
     if not isinstance(env, str):
         return None
     task = ray.remote(num_cpus=0, max_retries=0)(_probe_env_reset).remote(env, env_config)
     try:
-        ray.get(task, timeout=ENV_PROBE_TIMEOUT_S)
+        return ray.get(task, timeout=ENV_PROBE_TIMEOUT_S)
     except ray.exceptions.GetTimeoutError:
         ray.cancel(task, force=True)
         return None
-    except Exception as err:  # noqa: BLE001 (whatever the env raises is the answer)
-        return root_cause(err)
-    return None
+    except ray.exceptions.RayError as err:  # the probe's worker died (the env crashed it)
+        lines = str(err).strip().splitlines()
+        return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
 
 
-def _probe_env_reset(env: str, env_config: dict) -> None:
+def _probe_env_reset(env: str, env_config: dict) -> str | None:
+    """Runs in the Ray task: the env's own error as 'SomeError: first line', or None."""
     import gymnasium as gym
     from ray.rllib.env.env_context import EnvContext
 
-    from dve_rllib.experiments.build import tune_env_creator
+    from dve_rllib.rllib_private import tune_env_creator
 
-    creator = tune_env_creator(env)
-    context = EnvContext(env_config, worker_index=1, num_workers=1)
-    instance = creator(context) if creator is not None else gym.make(env, **env_config)
     try:
-        instance.reset(seed=0)
-    finally:
-        instance.close()
+        creator = tune_env_creator(env)
+        context = EnvContext(env_config, worker_index=1, num_workers=1)
+        instance = creator(context) if creator is not None else gym.make(env, **env_config)
+        try:
+            instance.reset(seed=0)
+        finally:
+            instance.close()
+    except Exception as err:  # noqa: BLE001 (whatever the env raises is the answer)
+        lines = str(err).strip().splitlines()
+        return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
+    return None
+
+
+def _is_local(path: str, filesystem) -> bool:
+    if filesystem is not None:
+        import pyarrow.fs
+
+        return isinstance(filesystem, pyarrow.fs.LocalFileSystem)
+    return "://" not in str(path)
 
 
 def _or_minus_one(value: int | None) -> int:
