@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from dve_rllib.cli.common import EXIT_USAGE, USAGE_ERRORS, print_error
 
@@ -22,9 +23,24 @@ COMMANDS: tuple[tuple[str, str], ...] = (
 )
 
 
+class RllibArgumentParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line, like every other bad input of ``rllib``.
+
+    argparse prints the whole usage text before its error; here the line
+    names the command, the problem and where its help is. Subcommand
+    parsers get this class too (``add_subparsers`` uses the parent's class).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        command = self.prog.removeprefix("rllib").strip()
+        where = f"{command}: " if command else ""
+        print_error(f"{where}{message} (see '{self.prog} --help')")
+        sys.exit(EXIT_USAGE)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The whole ``rllib`` parser (imports no Ray)."""
-    parser = argparse.ArgumentParser(
+    parser = RllibArgumentParser(
         prog="rllib",
         description="Train, evaluate and analyse RLlib agents from classic experiment "
         "YAML files (the CLI that Ray 2.60 removed, restored by dve_rllib).",

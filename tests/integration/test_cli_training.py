@@ -38,9 +38,14 @@ def rllib(*args: str, cluster, timeout: int = 600) -> subprocess.CompletedProces
     )
 
 
+def is_trial_dir(path: Path) -> bool:
+    """A trial's directory (rllib train keeps its state copy in a hidden one beside them)."""
+    return path.is_dir() and not path.name.startswith(".")
+
+
 def trial_results(storage: Path, experiment: str) -> list[list[dict]]:
     """Per trial: the list of result.json rows."""
-    trials = sorted(p for p in (storage / experiment).iterdir() if p.is_dir())
+    trials = sorted(p for p in (storage / experiment).iterdir() if is_trial_dir(p))
     return [
         [json.loads(line) for line in (t / "result.json").read_text().splitlines() if line.strip()]
         for t in trials
@@ -82,7 +87,7 @@ def test_tiny_yaml_trains_and_writes_results_checkpoint_and_tensorboard(ray_clus
     assert done.returncode == 0, done.stderr[-3000:]
     [rows] = trial_results(storage, "tiny-coinrun")
     assert rows[-1]["training_iteration"] == 1
-    trial_dir = next(p for p in (storage / "tiny-coinrun").iterdir() if p.is_dir())
+    [trial_dir] = [p for p in (storage / "tiny-coinrun").iterdir() if is_trial_dir(p)]
     assert list(trial_dir.glob("events.out.tfevents.*")), "no TensorBoard event file"
     [checkpoint] = trial_dir.glob("checkpoint_*")
 

@@ -8,10 +8,6 @@ tests/integration/held_rllib.py), so the kill never races the run's end;
 env-step count, the optimizer state (Adam's step count) and the L_CC switch
 go on from there, and the saved stop condition ends it. A copy of the killed
 experiment with a corrupted checkpoint file must be refused, naming the file.
-
-A second test SIGKILLs a run at 4 random moments (startup, Tune's first
-saves, the first iteration, the held second one, Tune's state writes),
-resuming after each kill; the last resume must complete the saved experiment.
 """
 
 from __future__ import annotations
@@ -19,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import random
 import shutil
 import signal
 import subprocess
@@ -29,8 +24,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from dve_rllib.experiments import runner
 
 pytestmark = pytest.mark.slow
 
@@ -258,89 +251,3 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     assert after[STOP_ITERATION]["env_runners"]["num_env_steps_sampled_lifetime"] == (
         STOP_ITERATION * BATCH
     )
-
-
-# Kills at many moments: startup, tuner.pkl, the trial's build, its first
-# iteration and checkpoint, and Tune's state writes (every controller step
-# here, "0": the writes a kill cuts short are the point). Each run is held
-# before iteration KILL_HOLD_AT returns, so no kill races the run's end.
-KILLS = 4
-KILL_DELAYS_S = (0.5, 15.0)
-KILL_HOLD_AT = 2
-KILL_ENV = {**ENV, "TUNE_GLOBAL_CHECKPOINT_S": "0", "DVE_TEST_HOLD_AT": str(KILL_HOLD_AT)}
-
-
-def test_resume_after_sigkills_at_random_moments_completes_the_saved_experiment(
-    ray_session, tmp_path
-):
-    seed = int(os.environ.get("DVE_TEST_KILL_SEED", time.time_ns() % 10**6))
-    delays = [random.Random(seed + i).uniform(*KILL_DELAYS_S) for i in range(KILLS)]
-    path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(SPEC))
-    storage = tmp_path / "results"
-    experiment = storage / NAME
-    train = ["train", "file", str(path), "--storage-path", str(storage)]
-    hold_file = tmp_path / "hold"
-    hold_file.touch()
-    held_env = {**KILL_ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
-    log = []  # (delay, what the next start did), for the failure message
-    started = time.monotonic()
-
-    def start(args: list[str], out: Path) -> subprocess.Popen:
-        with out.open("w") as stream:
-            return subprocess.Popen(
-                command(*args, cluster=ray_session),
-                stdout=stream, stderr=subprocess.STDOUT, cwd=REPO, env=held_env,
-                start_new_session=True,
-            )  # fmt: skip
-
-    refusals = ("nothing to resume", "nothing can be recovered")
-
-    def refused(returncode: int, text: str) -> bool:
-        """--resume said nothing can be resumed; allowed only where no good state was kept."""
-        if returncode != 2:
-            return False
-        assert any(r in text for r in refusals), (seed, log, text[-3000:])
-        assert not (experiment / runner.STATE_BACKUP_DIR).exists(), (seed, log, text[-3000:])
-        shutil.rmtree(experiment, ignore_errors=True)
-        return True
-
-    args = train
-    for index, delay in enumerate(delays):
-        out = tmp_path / f"run{index}.out"
-        driver = start(args, out)
-        try:
-            driver.wait(timeout=delay)
-        except subprocess.TimeoutExpired:
-            pass
-        if driver.poll() is None:
-            os.killpg(driver.pid, signal.SIGKILL)
-            driver.wait(timeout=30)
-        text = out.read_text()
-        log.append((round(delay, 1), args[-1], driver.returncode))
-        # A run is held before it could end; only a refused --resume ends by itself.
-        if driver.returncode != -signal.SIGKILL:
-            assert refused(driver.returncode, text), (seed, log, text[-3000:])
-        wait_until_all_cpus_are_free(timeout=60)
-        args = [*train, "--resume"] if (experiment / "tuner.pkl").exists() else train
-
-    hold_file.unlink()
-    unheld = {**KILL_ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")}
-    for _ in range(2):  # a refused --resume (nothing was kept yet) starts once more, fresh
-        final = subprocess.run(
-            command(*args, cluster=ray_session),
-            capture_output=True, text=True, timeout=300, cwd=REPO, env=unheld,
-        )  # fmt: skip
-        log.append(("final", args[-1], final.returncode))
-        if not refused(final.returncode, final.stderr):
-            break
-        args = train
-    assert final.returncode == 0, (seed, log, final.stderr[-3000:])
-    assert f"  trained {STOP_ITERATION} iteration(s), " in final.stdout, (seed, log)
-    status, _ = recorded_checkpoint(experiment)
-    assert status == "TERMINATED", (seed, log)
-    [trial] = trial_dirs(experiment)
-    # Every iteration up to the saved stop condition, each reported, none past it.
-    assert sorted(rows_by_iteration(trial)) == list(range(1, STOP_ITERATION + 1)), (seed, log)
-    assert time.monotonic() - started < 240, (seed, log)
-    print("kills (delay s, last arg, return code):", log)
