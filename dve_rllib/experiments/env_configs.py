@@ -122,7 +122,14 @@ def _navigation(env_config: Mapping[str, Any]) -> None:
     """What `NavigationEnv.__init__` checks before it builds its backend, and the paths."""
     from dve_rllib.checks import resolve_options
     from dve_rllib.envs.navigation import task
-    from dve_rllib.envs.navigation.env import BACKEND_MODULES, DEFAULT_CONFIG, SCENE_SAMPLING
+    from dve_rllib.envs.navigation.env import (
+        BACKEND_MODULES,
+        DEFAULT_CONFIG,
+        SCENE_SAMPLING,
+        TARGET_EMBEDDINGS,
+        TARGET_SAMPLING,
+        check_choice,
+    )
     from dve_rllib.envs.navigation.savn_format import check_data_dir
 
     merged = resolve_options(env_config, DEFAULT_CONFIG, unknown="keep")
@@ -136,6 +143,8 @@ def _navigation(env_config: Mapping[str, Any]) -> None:
         raise ValueError(
             f"scene_sampling {merged['scene_sampling']!r}: allowed are {', '.join(SCENE_SAMPLING)}"
         )
+    check_choice("target_sampling", merged["target_sampling"], TARGET_SAMPLING)
+    check_choice("target_embedding", merged["target_embedding"], TARGET_EMBEDDINGS)
     max_steps = merged["max_episode_steps"]
     if max_steps is not None and (type(max_steps) is not int or max_steps < 1):
         raise ValueError(f"max_episode_steps {max_steps!r}: expected a positive int or null")

@@ -27,6 +27,15 @@ Config keys (a dict or RLlib's EnvContext), defaults in ``DEFAULT_CONFIG``:
   LightSwitch, as SAVN's evaluation episodes do).
 - ``max_episode_steps``: an int for every episode, or None for SAVN's
   per-split and per-room limit.
+- ``target_sampling``: how a drawn episode (training, and val/test without
+  ``episodes_dir``) picks its target class among those present in the scene:
+  "instances" (default, SAVN's ``BasicEpisode``: one entry per object
+  instance of ``visible_object_map.json``, so a class with k instances is k
+  times as likely as a class with one) or "classes" (uniform over classes).
+- ``target_embedding``: the "target" vector of SAVN's fixed val/test
+  episodes (``episodes_dir``): "episode_file" (default, SAVN's
+  ``TestValEpisode``: the episode pickle's own ``glove_embedding``) or
+  "glove_file" (the vector of ``glove_path``, as drawn episodes use).
 - ``scene_sampling`` (training only): "savn", each env cycles through the
   room types in its own seeded order and draws a random scene of the type
   each episode (SAVN's A3C workers, which all see every training scene);
@@ -88,7 +97,7 @@ import json
 import math
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -97,11 +106,20 @@ import numpy as np
 
 from dve_rllib.checks import resolve_options
 from dve_rllib.envs.navigation import metrics, task
-from dve_rllib.envs.navigation.lattice import ACTIONS, DONE, LatticeScene, shortest_path_length
+from dve_rllib.envs.navigation.lattice import (
+    ACTIONS,
+    DONE,
+    LatticeScene,
+    object_type,
+    shortest_path_length,
+)
 
 NUM_ACTIONS = len(ACTIONS)
 NO_ACTION = NUM_ACTIONS  # "previous_action" index at the start of an episode
 SCENE_SAMPLING = ("savn", "partition")
+# SAVN's choices first: they are the defaults (see the module docstring).
+TARGET_SAMPLING = ("instances", "classes")
+TARGET_EMBEDDINGS = ("episode_file", "glove_file")
 
 # Backend name -> the module whose make_backend(config) builds it (imported lazily:
 # MiniWorld, AI2-THOR and h5py cost nothing until used).
@@ -123,12 +141,29 @@ DEFAULT_CONFIG: Mapping[str, Any] = {
     "glove_path": None,
     "max_episode_steps": None,
     "scene_sampling": "savn",
+    "target_sampling": "instances",
+    "target_embedding": "episode_file",
     "seed": 0,
     "vector_index": None,
     "num_envs_per_env_runner": 1,
 }
 # Keys that tell envs apart but not their backends (see _shared_backend).
-_STREAM_KEYS = ("seed", "vector_index", "num_envs_per_env_runner", "split", "scene_sampling")
+_STREAM_KEYS = (
+    "seed",
+    "vector_index",
+    "num_envs_per_env_runner",
+    "split",
+    "scene_sampling",
+    "target_sampling",
+    "target_embedding",
+)
+
+
+def check_choice(key: str, value: Any, allowed: Sequence[str]) -> str:
+    """``value`` if it is one of ``allowed``; ValueError naming the key otherwise."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{key} {value!r}: allowed are {', '.join(allowed)}")
+    return value
 
 
 def make_backend(name: str, config: Mapping[str, Any]):
@@ -193,6 +228,8 @@ class _Episode:
     start: str
     target: str
     goals: frozenset[str]
+    # The "target" observation when it is not the GloVe file's (SAVN's episode pickles).
+    vector: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 def _runner_slot(worker_index: int, num_workers: int) -> tuple[int, int]:
@@ -233,6 +270,12 @@ class NavigationEnv(gym.Env):
         if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
             raise ValueError(f"max_episode_steps {max_steps!r}: expected a positive int or None")
         self.max_episode_steps = max_steps
+        self.target_sampling = check_choice(
+            "target_sampling", merged["target_sampling"], TARGET_SAMPLING
+        )
+        self.target_embedding = check_choice(
+            "target_embedding", merged["target_embedding"], TARGET_EMBEDDINGS
+        )
         self.num_envs_per_env_runner = int(merged["num_envs_per_env_runner"])
         if self.num_envs_per_env_runner < 1:
             raise ValueError(
@@ -398,8 +441,18 @@ class NavigationEnv(gym.Env):
 
     def _draw(self, rng: np.random.Generator, room: str, scene_name: str) -> _Episode | None:
         scene = self.backend.load_scene(scene_name)
-        present = scene.object_types()
-        targets = [t for t in self.targets_by_room[room] if t in present]
+        allowed = self.targets_by_room[room]
+        if self.target_sampling == "instances":
+            # SAVN's BasicEpisode draws from one entry per objectId of the
+            # scene's visible_object_map whose type is a target, in the file's order.
+            targets = [
+                object_type(object_id)
+                for object_id in scene.visible_objects
+                if object_type(object_id) in allowed
+            ]
+        else:
+            present = scene.object_types()
+            targets = [t for t in allowed if t in present]
         starts = scene.start_states()
         if not targets or not starts:
             return None
@@ -452,7 +505,10 @@ class NavigationEnv(gym.Env):
                 for object_id in savn.task_data
                 for key in scene.visible_objects.get(object_id, ())
             )
-            return _Episode(savn.scene, room, savn.start_key, savn.goal_object_type, goals)
+            vector = None
+            if self.target_embedding == "episode_file":
+                vector = self._episode_vector(savn, room, position % len(episodes))
+            return _Episode(savn.scene, room, savn.start_key, savn.goal_object_type, goals, vector)
         scenes = self.scenes_by_room[room]
         split_code = task.SPLITS.index(self.split)
         for attempt in range(len(scenes)):
@@ -467,6 +523,22 @@ class NavigationEnv(gym.Env):
             f"no {room} scene among {scenes} contains any of the targets "
             f"{list(self.targets_by_room[room])}"
         )
+
+    def _episode_vector(self, savn, room: str, number: int) -> np.ndarray:
+        """The GloVe vector pickled with SAVN's episode (what its TestValEpisode feeds)."""
+        vector = savn.glove_embedding
+        where = f"{room}_{self.split}.pkl episode {number} ({savn.scene}, {savn.goal_object_type})"
+        if vector is None:
+            raise ValueError(
+                f"{where}: has no glove_embedding; set target_embedding: glove_file to use "
+                f"the vector of {str(self.glove_path)!r}"
+            )
+        vector = np.asarray(vector, dtype=np.float32).reshape(-1)
+        if vector.shape != (task.GLOVE_DIM,):
+            raise ValueError(
+                f"{where}: glove_embedding has {vector.size} values, expected {task.GLOVE_DIM}"
+            )
+        return vector
 
     def _explicit_episode(self, options: Mapping[str, Any]) -> _Episode:
         """The episode that reset(options={"scene", "target", "start"}) asks for."""
@@ -508,7 +580,8 @@ class NavigationEnv(gym.Env):
         self._episode = episode
         self._scene = self.backend.load_scene(episode.scene)
         self._state = episode.start
-        self._target_vector = self.glove[episode.target].copy()
+        vector = episode.vector if episode.vector is not None else self.glove[episode.target]
+        self._target_vector = np.array(vector, dtype=np.float32)
         self._shortest = shortest_path_length(self._scene.successors, episode.start, episode.goals)
         self._steps = 0
         self._total_reward = 0.0
