@@ -26,7 +26,9 @@ episode, seeded by (seed, episode index), so a report does not depend on
 ``full_eval``: every checkpoint of a trial on val, the best by val success
 (ties: val SPL, then the earliest checkpoint, as SAVN's strict ``>`` keeps
 the first), that one on test; one row per trial in a Markdown table of the
-paper's navigation table (SPL, Success, Total Reward; SPL and success in %).
+paper's navigation table (SPL, Success, Total Reward; SPL and success in %), its four
+rows (A3C, Dynamic A3C, SAVN, Dynamic SAVN: :func:`paper_method`) with the paper's
+numbers beside the runs.
 """
 
 from __future__ import annotations
@@ -68,10 +70,17 @@ DEFAULT_EPISODES_PER_ROOM_TYPE = 250
 DEFAULT_NUM_ENVS = 4
 SELECT_JSON = "navigation_select.json"
 SELECT_MARKDOWN = "navigation_select.md"
-#: The paper's navigation table (AI2-THOR, SAVN's test split): SPL %, success %, total reward.
-PAPER_TABLE = {"A3C": (14.3, 31.8, 1.413), "Dynamic A3C": (15.4, 36.5, 1.638)}
-#: The base algorithm's name in the table: DVEIMPALA is this project's A3C stand-in.
-_BASE_NAMES = {"DVEIMPALA": "A3C", "DVEPPO": "PPO"}
+#: The paper's navigation table (AI2-THOR, SAVN's test split): SPL %, success %, total
+#: reward, its four rows in its order. "Dynamic": the DVE critic with L_CC.
+PAPER_TABLE = {
+    "A3C": (14.3, 31.8, 1.413),
+    "Dynamic A3C": (15.4, 36.5, 1.638),
+    "SAVN": (15.19, 37.1, 1.652),
+    "Dynamic SAVN": (14.81, 38.7, 1.824),
+}
+#: The base algorithm's name in the table: DVEIMPALA is this project's A3C stand-in,
+#: SAVN (``dve_rllib.algorithms.savn``) the self-adaptive agent on the same learner.
+_BASE_NAMES = {"DVEIMPALA": "A3C", "DVEPPO": "PPO", "SAVN": "SAVN"}
 # Env keys that place an env among RLlib's runners; the player sets its own.
 _RUNNER_KEYS = ("vector_index", "num_envs_per_env_runner")
 
@@ -108,6 +117,21 @@ def agent_label(info: CheckpointInfo) -> str:
     return f"{base} ({info.config.get('dve_value_head')!s} critic)"
 
 
+def paper_method(algorithm: str, config: Mapping[str, Any]) -> str | None:
+    """The paper's row a run belongs to, from its algorithm and ``dve_value_head``; else None.
+
+    DVEIMPALA with the scalar critic is A3C and with the DVE critic Dynamic
+    A3C; SAVN likewise SAVN and Dynamic SAVN. Other algorithms (DVEPPO) have
+    no row in the paper's navigation table.
+    """
+    base = _BASE_NAMES.get(algorithm)
+    head = config.get("dve_value_head")
+    if head not in ("scalar", "dve"):
+        return None
+    method = base if head == "scalar" else f"Dynamic {base}"
+    return method if method in PAPER_TABLE else None
+
+
 def _navigation_info(checkpoint: str | os.PathLike | CheckpointInfo) -> CheckpointInfo:
     info = (
         checkpoint
@@ -122,7 +146,7 @@ def _navigation_info(checkpoint: str | os.PathLike | CheckpointInfo) -> Checkpoi
     if not info.is_dveppo:
         raise AnalysisError(
             f"{info.path}: a {info.algorithm} checkpoint; the navigation evaluation plays "
-            "dve_rllib's ActorCriticRLModule (DVEPPO or DVEIMPALA checkpoints)"
+            "dve_rllib's ActorCriticRLModule (DVEPPO, DVEIMPALA or SAVN checkpoints)"
         )
     return info
 
@@ -521,6 +545,7 @@ def select_and_test(
                 "label": label,
                 "algorithm": chosen.algorithm,
                 "variant": variant_of(chosen.config),
+                "method": paper_method(chosen.algorithm, chosen.config),
                 "val": [_without_episodes(r) for r in val],
                 "chosen": str(chosen.path),
                 "chosen_val": _without_episodes(val[best]),
@@ -529,6 +554,10 @@ def select_and_test(
         )
     report = {
         "selection": "best val success, ties by val SPL, then the earliest checkpoint",
+        "paper": {
+            name: {"spl": spl, "success": success, "total_reward": reward}
+            for name, (spl, success, reward) in PAPER_TABLE.items()
+        },
         "episodes": results[0]["test"]["episodes"],
         "explore": explore,
         "seed": seed,
@@ -550,21 +579,47 @@ def _percent(report: Mapping[str, Any], key: str) -> str:
     return "–" if value is None else f"{100 * value:.1f}"
 
 
+def _paper_rows(trials: Sequence[Mapping[str, Any]]) -> list[tuple[str, ...]]:
+    """The main table: the paper's four rows in its order, each run beside its method's numbers.
+
+    A method with no run keeps its row ("no run"), so the table always shows
+    the paper's four; runs of no paper method (e.g. DVEPPO) come last.
+    """
+    rows = []
+
+    def measured(t: Mapping[str, Any]) -> tuple[str, str, str]:
+        test = t["test"]
+        return _percent(test, "spl"), _percent(test, "success"), f"{test['total_reward']:.3f}"
+
+    for method, (spl, success, reward) in PAPER_TABLE.items():
+        paper = (f"{spl}", f"{success}", f"{reward}")
+        runs = [t for t in trials if t.get("method") == method]
+        for t in runs:
+            rows.append((method, t["label"], *measured(t), *paper))
+        if not runs:
+            rows.append((method, "no run", "–", "–", "–", *paper))
+    for t in trials:
+        if t.get("method") not in PAPER_TABLE:
+            rows.append(("–", t["label"], *measured(t), "–", "–", "–"))
+    return rows
+
+
 def selection_markdown(report: Mapping[str, Any]) -> str:
     """The paper's navigation table (test results of the selected checkpoints) and SAVN's buckets."""
     trials = report["trials"]
     main = markdown_table(
-        ("Agent", "SPL (%)", "Success (%)", "Total Reward"),
-        [
-            (
-                t["label"],
-                _percent(t["test"], "spl"),
-                _percent(t["test"], "success"),
-                f"{t['test']['total_reward']:.3f}",
-            )
-            for t in trials
-        ],
-        align="lrrr",
+        (
+            "Method",
+            "Agent",
+            "SPL (%)",
+            "Success (%)",
+            "Total Reward",
+            "Paper SPL (%)",
+            "Paper Success (%)",
+            "Paper Total Reward",
+        ),
+        _paper_rows(trials),
+        align="llrrrrrr",
     )
     buckets = [metrics.bucket_name(b) for b in metrics.BUCKETS]
     bucket_header = ["Agent"]
@@ -590,10 +645,6 @@ def selection_markdown(report: Mapping[str, Any]) -> str:
         ],
         align="llrrr",
     )
-    paper = "; ".join(
-        f"{name} {spl} / {success} / {reward}"
-        for name, (spl, success, reward) in PAPER_TABLE.items()
-    )
     first = trials[0]["test"]
     return "\n".join(
         [
@@ -605,7 +656,9 @@ def selection_markdown(report: Mapping[str, Any]) -> str:
             "",
             main,
             "",
-            f"The paper (AI2-THOR, SPL / Success / Total Reward): {paper}.",
+            "Method: the paper's row, from each run's algorithm and critic (DVEIMPALA: A3C, "
+            "SAVN: SAVN; a DVE critic: Dynamic). The paper's numbers are on AI2-THOR "
+            "(SAVN's test split, 12 asynchronous workers).",
             "",
             "### SAVN's buckets (episodes with shortest path length L >= 1 and >= 5)",
             "",

@@ -19,6 +19,7 @@ from dve_rllib.analysis.navigation_eval import (
     find_trials,
     is_navigation_checkpoint,
     navigation_env_config,
+    paper_method,
     navigation_report,
     play_navigation_episodes,
     selection_markdown,
@@ -80,6 +81,18 @@ def test_labels_follow_the_variant_and_the_base_algorithm():
     assert agent_label(sparse) == "Dynamic A3C (Sparse DVE)"
     ppo = info(algorithm="DVEPPO", dve_value_head="scalar", dve_cc_schedule="off")
     assert agent_label(ppo) == "PPO"
+    assert agent_label(info(algorithm="SAVN", dve_value_head="scalar")) == "SAVN"
+    savn_dve = info(algorithm="SAVN", dve_value_head="dve", dve_cc_schedule="plateau")
+    assert agent_label(savn_dve) == "Dynamic SAVN (Sparse DVE)"
+
+
+def test_the_papers_method_is_the_algorithm_and_the_critic():
+    assert paper_method("DVEIMPALA", {"dve_value_head": "scalar"}) == "A3C"
+    assert paper_method("DVEIMPALA", {"dve_value_head": "dve"}) == "Dynamic A3C"
+    assert paper_method("SAVN", {"dve_value_head": "scalar"}) == "SAVN"
+    assert paper_method("SAVN", {"dve_value_head": "dve"}) == "Dynamic SAVN"
+    assert paper_method("DVEPPO", {"dve_value_head": "dve"}) is None
+    assert paper_method("SAVN", {}) is None
 
 
 def test_navigation_checkpoints_are_told_by_their_env():
@@ -207,13 +220,19 @@ def test_an_experiment_directory_gives_each_of_its_trials(tmp_path):
 # ------------------------------------------------------------------ the table
 
 
-def synthetic_trial(label, spl, success, reward, name="checkpoint_000003"):
+def synthetic_trial(label, spl, success, reward, name="checkpoint_000003", method=None):
     test = {"episodes": 1000, "spl": spl, "success": success, "total_reward": reward,
             "GreaterThan/1/spl": spl, "GreaterThan/1/success": success,
             "GreaterThan/5/spl": 0.1, "GreaterThan/5/success": 0.25}  # fmt: skip
     val = {"spl": spl + 0.01, "success": success + 0.01}
     return {"label": label, "chosen": f"/r/t/{name}", "chosen_val": val, "val": [val] * 4,
-            "test": test}  # fmt: skip
+            "test": test, "method": method}  # fmt: skip
+
+
+HEADER = (
+    "| Method | Agent | SPL (%) | Success (%) | Total Reward | Paper SPL (%) "
+    "| Paper Success (%) | Paper Total Reward |"
+)
 
 
 def test_the_markdown_table_has_the_papers_columns_in_percent():
@@ -221,17 +240,20 @@ def test_the_markdown_table_has_the_papers_columns_in_percent():
         "seed": 0,
         "explore": True,
         "trials": [
-            synthetic_trial("A3C", 0.143, 0.318, 1.413),
-            synthetic_trial("Dynamic A3C (Sparse DVE)", 0.154, 0.365, 1.638, "checkpoint_000010"),
+            synthetic_trial("A3C", 0.143, 0.318, 1.413, method="A3C"),
+            synthetic_trial("Dynamic A3C (Sparse DVE)", 0.154, 0.365, 1.638, "checkpoint_000010",
+                            method="Dynamic A3C"),  # fmt: skip
         ],
     }
     text = selection_markdown(report)
     lines = text.splitlines()
-    start = lines.index("| Agent | SPL (%) | Success (%) | Total Reward |")
-    assert lines[start + 1 : start + 4] == [
-        "| --- | ---: | ---: | ---: |",
-        "| A3C | 14.3 | 31.8 | 1.413 |",
-        "| Dynamic A3C (Sparse DVE) | 15.4 | 36.5 | 1.638 |",
+    start = lines.index(HEADER)
+    assert lines[start + 1 : start + 6] == [
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| A3C | A3C | 14.3 | 31.8 | 1.413 | 14.3 | 31.8 | 1.413 |",
+        "| Dynamic A3C | Dynamic A3C (Sparse DVE) | 15.4 | 36.5 | 1.638 | 15.4 | 36.5 | 1.638 |",
+        "| SAVN | no run | – | – | – | 15.19 | 37.1 | 1.652 |",
+        "| Dynamic SAVN | no run | – | – | – | 14.81 | 38.7 | 1.824 |",
     ]
     assert "1000 test episodes per agent (seed 0, sampled actions)" in text
     assert (
@@ -240,4 +262,3 @@ def test_the_markdown_table_has_the_papers_columns_in_percent():
     )
     assert "| A3C | 14.3 | 31.8 | 10.0 | 25.0 |" in lines
     assert "| Dynamic A3C (Sparse DVE) | checkpoint_000010 | 16.4 | 37.5 | 4 |" in lines
-    assert "A3C 14.3 / 31.8 / 1.413; Dynamic A3C 15.4 / 36.5 / 1.638" in text
