@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib import experiments, variants
+from dve_rllib import experiments, options, variants
+from dve_rllib.envs.navigation import task
 from dve_rllib.tuned_examples import EXAMPLES_DIR, example_names, example_path, generate
 
 TUNED = Path(__file__).resolve().parents[1] / "tuned_examples"
@@ -133,3 +134,32 @@ def test_navigation_examples_carry_savns_a3c_setting(prefix):
         assert a3c["env_config"]["backend"] == "savn_offline" and "data_dir" in a3c["env_config"]
     else:
         assert a3c["env_config"]["backend"] == "miniworld"
+
+
+@pytest.mark.parametrize("prefix", ["ai2thor", "miniworld_nav"])
+def test_savn_examples_are_the_a3c_ones_with_savns_adaptation(prefix):
+    # The paper: "non-adaptive and self-adapting (SAVN) A3C models ... we then modify
+    # the critic network ... for both baselines": each SAVN row is its A3C row's
+    # setting on the SAVN algorithm with SAVN's inner steps, one update per episode.
+    for a3c_kind, savn_kind in (("a3c", "savn"), ("dve_a3c", "dynamic_savn")):
+        [a3c] = experiments.load(TUNED / f"{prefix}_{a3c_kind}.yaml")
+        [savn] = experiments.load(TUNED / f"{prefix}_{savn_kind}.yaml")
+        assert (a3c.run, savn.run) == ("DVEIMPALA", "SAVN")
+        assert savn.stop == a3c.stop
+        config = savn.config
+        for key, value in options.SAVN_DEFAULTS.items():
+            assert config[key] == value, key
+        assert (config["savn_inner_lr"], config["savn_window_steps"]) == (1e-4, 6)
+        assert config["savn_max_inner_steps"] == 4  # SAVN's gradient_limit
+        # Whole training episodes of at most 30 steps, and IMPALA's bootstrap step.
+        assert config["rollout_fragment_length"] == task.TRAIN_MAX_EPISODE_STEPS == 30
+        assert config["model_config"]["max_seq_len"] == 31
+        assert config["train_batch_size_per_learner"] == 12 * 30
+        sampling = {"rollout_fragment_length", "train_batch_size_per_learner", "model_config"}
+        differing = {
+            k for k in a3c.config.keys() | config.keys() if a3c.config.get(k) != config.get(k)
+        }
+        assert differing == sampling | set(options.SAVN_DEFAULTS)
+        assert config["model_config"]["lstm_cell_size"] == a3c.config["model_config"][
+            "lstm_cell_size"
+        ]
