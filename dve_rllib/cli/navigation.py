@@ -1,10 +1,13 @@
-"""``rllib navigation export-miniworld|time-miniworld``: MiniWorld's navigation scenes from a shell.
+"""``rllib navigation export-miniworld|time-miniworld|import-savn-weights``: SAVN's task from a shell.
 
 ``export-miniworld --out DIR --scenes ...`` writes MiniWorld scenes in SAVN's
 offline format (``dve_rllib.envs.navigation.miniworld_export``), so that
 the "savn_offline" backend, or SAVN's own code, reads them as it reads
 SAVN's data. ``time-miniworld`` times building one scene and rendering
-all its frames. The parser imports neither Ray nor MiniWorld.
+all its frames. ``import-savn-weights WEIGHTS --out DIR`` writes SAVN's
+published agents as checkpoints that ``rllib evaluate`` reads
+(``dve_rllib.experiments.savn_import``). The parser imports neither Ray nor
+MiniWorld.
 """
 
 from __future__ import annotations
@@ -35,12 +38,36 @@ examples:
       --frame-width 96 --frame-height 96
 """
 
+IMPORT_DESCRIPTION = """\
+Write one of SAVN's published agents (allenai/savn's pretrained_models.tar.gz:
+nonadaptivea3c_pretrained.dat, savn_pretrained.dat) as a checkpoint directory
+that `rllib evaluate --split test` and `rllib analyze navigation-select` read.
+SAVN's BaseModel (the non-adaptive A3C) becomes a DVEIMPALA agent with the
+settings of the tuned example ai2thor_a3c, SAVN a SAVN agent with those of
+ai2thor_savn (the file's kind is told by its keys). The file is read with
+torch.load(weights_only=True): no code in it runs. Every key must land, and
+every module parameter be filled, with SAVN's shapes; the keys SAVN's forward
+never reads are dropped and listed. --data-dir is SAVN's data/thor_offline_data
+(the env on it gives the module its input shapes; evaluate plays on it). The
+checkpoint holds the agent and its config, no training state: it evaluates,
+it does not resume. It is signed with this machine's checkpoint key.
+"""
+
+IMPORT_EPILOG = """\
+examples (in allenai/savn's folder, after its README's tar -xzf steps):
+  rllib navigation import-savn-weights pretrained_models/savn_pretrained.dat --out ckpt/savn
+  rllib navigation import-savn-weights pretrained_models/nonadaptivea3c_pretrained.dat \\
+      --out ckpt/a3c --data-dir data/thor_offline_data
+  rllib evaluate ckpt/savn --split test --out savn_test.json
+"""
+
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    """Adds ``rllib navigation export-miniworld --out DIR ...`` and ``... time-miniworld``."""
+    """Adds ``rllib navigation export-miniworld``, ``time-miniworld`` and ``import-savn-weights``."""
     navigation = commands.add_parser(
         "navigation",
-        help="MiniWorld navigation scenes: rllib navigation export-miniworld|time-miniworld",
+        help="SAVN's navigation task: rllib navigation "
+        "export-miniworld|time-miniworld|import-savn-weights",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -88,6 +115,39 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     _frame_size_arguments(timing)
     timing.set_defaults(func=time_miniworld)
+    savn = actions.add_parser(
+        "import-savn-weights",
+        help="write SAVN's pretrained agents as checkpoints rllib evaluate reads",
+        description=IMPORT_DESCRIPTION,
+        epilog=IMPORT_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    savn.add_argument(
+        "weights",
+        type=Path,
+        metavar="WEIGHTS",
+        help="savn_pretrained.dat or nonadaptivea3c_pretrained.dat",
+    )
+    savn.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="the checkpoint directory (new or empty)",
+    )
+    savn.add_argument(
+        "--data-dir",
+        type=Path,
+        default=Path("data/thor_offline_data"),  # savn_import.DEFAULT_DATA_DIR, not imported
+        metavar="DIR",
+        help="SAVN's offline data (default %(default)s, as SAVN's README unpacks it)",
+    )
+    savn.add_argument(
+        "--config",
+        metavar="JSON",
+        help="config deep-merged over the example's, as in rllib train file --config",
+    )
+    savn.set_defaults(func=import_savn_weights)
 
 
 def _frame_size_arguments(parser: argparse.ArgumentParser) -> None:
@@ -170,5 +230,28 @@ def time_miniworld(args: argparse.Namespace) -> int:
         f"{args.scene}: {len(keys)} states, {len(scene.visible_objects)} visible objects, "
         f"built in {built:.2f} s; {len(keys) / rendered:.0f} frames/s at "
         f"{args.frame_width}x{args.frame_height}"
+    )
+    return common.EXIT_OK
+
+
+def import_savn_weights(args: argparse.Namespace) -> int:
+    from dve_rllib.experiments import output
+    from dve_rllib.experiments.files import parse_json_option
+    from dve_rllib.experiments.savn_import import import_savn_weights as write_checkpoint
+    from dve_rllib.models.savn_weights import SavnWeightsError
+
+    output.quiet_logs()  # RLlib's deprecation note on building any RLModule
+    overrides = parse_json_option(args.config, "--config") if args.config else None
+    try:
+        imported = write_checkpoint(
+            args.weights, args.out, data_dir=args.data_dir, config=overrides
+        )
+    except SavnWeightsError as err:
+        raise common.UsageError(str(err)) from None
+    dropped = ", ".join(imported.dropped) or "none"
+    print(
+        f"{imported.checkpoint}: SAVN's {imported.kind} ({args.weights}) as a "
+        f"{imported.algorithm} checkpoint with the settings of {imported.example}; "
+        f"dropped (never read by SAVN's forward): {dropped}"
     )
     return common.EXIT_OK

@@ -103,6 +103,14 @@ def read_savn_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
+        with path.open("rb") as stream:
+            head = stream.read(4)
+        # torch.save writes a zip archive, or (torch < 1.6, SAVN's files) pickles,
+        # which start with the PROTO opcode; anything else is no torch file at all.
+        if head != b"PK\x03\x04" and head[:1] != b"\x80":
+            raise SavnWeightsError(
+                f"{path}: not a torch file (neither torch.save's zip archive nor its pickles)"
+            ) from None
         # weights_only refuses any object other than tensors and plain containers.
         reason = " ".join(str(err).split())[:300]
         raise SavnWeightsError(
@@ -186,9 +194,17 @@ def load_savn_weights(module: torch.nn.Module, path: str | os.PathLike) -> list[
     a SAVNRLModule for ``savn_pretrained.dat`` (the full learner module: an
     inference-only one has no critic to take ``critic_linear``).
     """
-    state = read_savn_state_dict(path)
+    return load_savn_state_dict(module, read_savn_state_dict(path), path)
+
+
+def load_savn_state_dict(
+    module: torch.nn.Module,
+    state: Mapping[str, torch.Tensor],
+    source: str | os.PathLike = "state dict",
+) -> list[str]:
+    """:func:`load_savn_weights` on a state dict already read (``source`` names it in errors)."""
     module_state = module.state_dict()
-    mapped = map_savn_state_dict(state, module_state, path)
+    mapped = map_savn_state_dict(state, module_state, source)
     with torch.no_grad():
         module.load_state_dict(
             {k: v.to(dtype=module_state[k].dtype) for k, v in mapped.items()}, strict=True

@@ -18,7 +18,6 @@ import pytest
 import torch
 import torch.nn.functional as F
 from ray.rllib.core.columns import Columns
-from torch import nn
 
 from dve_rllib.models.rl_module import ActorCriticRLModule
 from dve_rllib.models.savn_weights import (
@@ -28,6 +27,7 @@ from dve_rllib.models.savn_weights import (
     map_savn_state_dict,
     read_savn_state_dict,
 )
+from tests.models.savn_reference import SavnBaseModel, SavnModel, randomized
 
 OBS = gym.spaces.Dict(
     {
@@ -37,67 +37,6 @@ OBS = gym.spaces.Dict(
     }
 )
 ACTIONS = gym.spaces.Discrete(6)
-
-
-class SavnBaseModel(nn.Module):
-    """SAVN's BaseModel's layers (models/basemodel.py), names and shapes, no forward."""
-
-    def __init__(self, action_space=6, glove_dim=300, hidden_state_sz=512):
-        super().__init__()
-        self.conv1 = nn.Conv2d(hidden_state_sz, 64, 1)  # resnet_embedding_sz = hidden_state_sz
-        self.maxp1 = nn.MaxPool2d(2, 2)
-        self.embed_glove = nn.Linear(glove_dim, 64)
-        self.embed_action = nn.Linear(action_space, 10)
-        self.pointwise = nn.Conv2d(138, 64, 1, 1)
-        self.lstm = nn.LSTMCell(7 * 7 * 64, hidden_state_sz)
-        self.critic_linear = nn.Linear(hidden_state_sz, 1)
-        self.actor_linear = nn.Linear(hidden_state_sz, action_space)
-        self.action_predict_linear = nn.Linear(2 * 7 * 7 * 64, action_space)
-        self.dropout = nn.Dropout(p=0.25)
-
-
-class SavnTemporalBlock(nn.Module):
-    def __init__(self, n_inputs, n_outputs, kernel_size, dilation, padding):
-        super().__init__()
-        self.ll_conv1 = nn.Conv1d(
-            n_inputs, n_outputs, kernel_size, stride=1, padding=padding, dilation=dilation
-        )
-        self.ll_conv2 = nn.Conv1d(
-            n_outputs, n_outputs, kernel_size, stride=1, padding=padding, dilation=dilation
-        )
-
-
-class SavnTemporalConvNet(nn.Module):
-    """models/tcn.py's TemporalConvNet(num_steps, [10, 1], kernel_size=2)."""
-
-    def __init__(self, num_inputs, num_channels, kernel_size=2):
-        super().__init__()
-        for i, out_channels in enumerate(num_channels):
-            dilation = 2**i
-            in_channels = num_inputs if i == 0 else num_channels[i - 1]
-            block = SavnTemporalBlock(
-                in_channels, out_channels, kernel_size, dilation, (kernel_size - 1) * dilation
-            )
-            setattr(self, f"ll_temporal_block{i}", block)
-
-
-class SavnModel(SavnBaseModel):
-    """SAVN's SAVN (models/savn.py): BaseModel + ll_key, ll_linear, ll_tc."""
-
-    def __init__(self, num_steps=6):
-        super().__init__()
-        feature_size = 512 + 6
-        self.ll_key = nn.Linear(feature_size, feature_size)
-        self.ll_linear = nn.Linear(feature_size, feature_size)
-        self.ll_tc = SavnTemporalConvNet(num_steps, [10, 1], kernel_size=2)
-
-
-def randomized(model: nn.Module, seed: int) -> dict[str, torch.Tensor]:
-    generator = torch.Generator().manual_seed(seed)
-    return {
-        key: 0.05 * torch.randn(value.shape, generator=generator)
-        for key, value in model.state_dict().items()
-    }
 
 
 def savn_file(tmp_path, state, name="nonadaptivea3c_pretrained.dat", legacy=True):
@@ -195,9 +134,7 @@ def test_the_loaded_module_computes_basemodels_forward(tmp_path):
     hidden = (torch.zeros(1, 512), torch.zeros(1, 512))
     probs = torch.zeros(1, 6)
     for t in range(steps):
-        actor, critic, hidden = basemodel_step(
-            state, visual[:, t], glove[:, t], probs, hidden
-        )
+        actor, critic, hidden = basemodel_step(state, visual[:, t], glove[:, t], probs, hidden)
         probs = F.softmax(actor, dim=1)
         torch.testing.assert_close(out[Columns.ACTION_DIST_INPUTS][:, t], actor)
         torch.testing.assert_close(values[:, t], critic[:, 0])
@@ -248,3 +185,52 @@ def test_the_file_runs_no_code(tmp_path, capsys):
     torch.save([torch.zeros(1)], tmp_path / "list.dat")
     with pytest.raises(SavnWeightsError, match="list.dat: expected a state dict"):
         read_savn_state_dict(tmp_path / "list.dat")
+
+
+def savn_module_state(keep_unused=True):
+    """The state-dict keys and shapes of the SAVN module (H2's SAVNRLModule, not imported).
+
+    The agreed layout: the A3C module's keys, plus SAVN's learned loss under
+    ``_learned_loss.<SAVN's ll_* key>`` with SAVN's shapes; ``keep_unused``
+    False: a learned loss that holds only what SAVN's ``learned_loss`` reads.
+    """
+    state = dict(a3c_module().state_dict())
+    for key, value in SavnModel().state_dict().items():
+        if key.startswith("ll_") and (keep_unused or ".ll_conv1." in key):
+            state[f"_learned_loss.{key}"] = torch.zeros_like(value)
+    return state
+
+
+def test_a_savn_file_maps_its_learned_loss_under_the_modules_learned_loss():
+    state = randomized(SavnModel(), seed=5)
+    ll_keys = [k for k in state if k.startswith("ll_")]
+    # SAVN's names: ll_key, ll_linear and the two temporal blocks' two convs.
+    assert len(ll_keys) == 12 and "ll_tc.ll_temporal_block1.ll_conv1.weight" in ll_keys
+    mapped = map_savn_state_dict(state, savn_module_state(), "savn_pretrained.dat")
+    assert set(mapped) == set(savn_module_state())
+    for key in ll_keys:
+        torch.testing.assert_close(mapped[f"_learned_loss.{key}"], state[key], rtol=0, atol=0)
+    for savn_key, key in BASEMODEL_KEYS.items():
+        torch.testing.assert_close(mapped[key], state[savn_key], rtol=0, atol=0)
+    # TCN(6, [10, 1], kernel 2): 6 window steps in, 10 channels, then 1.
+    assert mapped["_learned_loss.ll_tc.ll_temporal_block0.ll_conv1.weight"].shape == (10, 6, 2)
+    assert mapped["_learned_loss.ll_tc.ll_temporal_block1.ll_conv1.weight"].shape == (1, 10, 2)
+
+
+def test_a_learned_loss_without_savns_unused_layers_drops_them():
+    state = randomized(SavnModel(), seed=6)
+    mapped = map_savn_state_dict(state, savn_module_state(keep_unused=False))
+    landed = {k.removeprefix("_learned_loss.") for k in mapped if k.startswith("_learned_loss.")}
+    assert landed == {k for k in state if k.startswith("ll_tc.") and ".ll_conv1." in k}
+
+
+def test_a_savn_file_for_another_window_names_the_learned_loss_shapes():
+    state = randomized(SavnModel(num_steps=5), seed=7)  # SAVN's TCN takes num_steps channels
+    with pytest.raises(SavnWeightsError) as caught:
+        map_savn_state_dict(state, savn_module_state(), "savn_pretrained.dat")
+    message = str(caught.value)
+    assert "\n" not in message
+    assert (
+        "_learned_loss.ll_tc.ll_temporal_block0.ll_conv1.weight (10, 5, 2) vs the module's (10, 6, 2)"
+        in message
+    )
