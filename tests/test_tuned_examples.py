@@ -160,6 +160,6 @@ def test_savn_examples_are_the_a3c_ones_with_savns_adaptation(prefix):
             k for k in a3c.config.keys() | config.keys() if a3c.config.get(k) != config.get(k)
         }
         assert differing == sampling | set(options.SAVN_DEFAULTS)
-        assert config["model_config"]["lstm_cell_size"] == a3c.config["model_config"][
-            "lstm_cell_size"
-        ]
+        assert (
+            config["model_config"]["lstm_cell_size"] == a3c.config["model_config"]["lstm_cell_size"]
+        )

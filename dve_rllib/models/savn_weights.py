@@ -123,8 +123,7 @@ def read_savn_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
         isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
     ):
         raise SavnWeightsError(
-            f"{path}: expected a state dict (parameter name -> tensor), got "
-            f"{type(state).__name__}"
+            f"{path}: expected a state dict (parameter name -> tensor), got {type(state).__name__}"
         )
     return dict(state)
 

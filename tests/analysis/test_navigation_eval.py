@@ -19,8 +19,8 @@ from dve_rllib.analysis.navigation_eval import (
     find_trials,
     is_navigation_checkpoint,
     navigation_env_config,
-    paper_method,
     navigation_report,
+    paper_method,
     play_navigation_episodes,
     selection_markdown,
 )
@@ -241,8 +241,14 @@ def test_the_markdown_table_has_the_papers_columns_in_percent():
         "explore": True,
         "trials": [
             synthetic_trial("A3C", 0.143, 0.318, 1.413, method="A3C"),
-            synthetic_trial("Dynamic A3C (Sparse DVE)", 0.154, 0.365, 1.638, "checkpoint_000010",
-                            method="Dynamic A3C"),  # fmt: skip
+            synthetic_trial(
+                "Dynamic A3C (Sparse DVE)",
+                0.154,
+                0.365,
+                1.638,
+                "checkpoint_000010",
+                method="Dynamic A3C",
+            ),  # fmt: skip
         ],
     }
     text = selection_markdown(report)

@@ -117,7 +117,9 @@ def test_val_episodes_feed_the_pickles_embedding(tiny, tmp_path):
 
 def test_an_episode_without_embedding_names_the_file_and_the_option(tiny, tmp_path):
     write_val_episodes(tmp_path, None)
-    with pytest.raises(ValueError, match="kitchen_val.pkl episode 0 .*target_embedding: glove_file"):
+    with pytest.raises(
+        ValueError, match="kitchen_val.pkl episode 0 .*target_embedding: glove_file"
+    ):
         val_env(tiny, tmp_path).reset()
     env = val_env(tiny, tmp_path, target_embedding="glove_file")
     np.testing.assert_array_equal(env.reset()[0]["target"], env.glove["Toaster"])
