@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import os
 import socket
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -82,17 +84,27 @@ def prepare_ray(args: argparse.Namespace) -> None:
         loopback_environment()
 
 
-#: Seconds a TCP connect to --ray-address may take. ray.init retries an
-#: unreachable GCS for minutes (gcs_rpc_server_reconnect_timeout_s), so an
-#: address where nothing listens is found out first, with a bounded wait.
+#: Seconds --ray-address may take to show it is a Ray head: resolving the
+#: host, the TCP connect and the first answer of its GCS, together. ray.init
+#: retries an address where nothing listens, or where something that is not
+#: Ray accepts and stays silent, for minutes (gcs_rpc_server_reconnect_timeout_s),
+#: so both are found out first, with a bounded wait.
 RAY_ADDRESS_PROBE_S = 5.0
+
+#: What an HTTP/2 client sends first (RFC 9113, 3.4): the preface and an
+#: empty SETTINGS frame. Ray's GCS and its client server are gRPC servers,
+#: which answer with a SETTINGS frame of their own.
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+_HTTP2_SETTINGS = 4
 
 
 def probe_ray_address(address: str) -> None:
-    """UsageError unless something accepts a TCP connection at `address`, within a bounded time.
+    """UsageError unless a Ray head's GCS answers at `address` within RAY_ADDRESS_PROBE_S.
 
     `address` is HOST:PORT, ray://HOST:PORT (Ray Client) or a word Ray
-    resolves itself ('auto', 'local'), which is left to ray.init.
+    resolves itself ('auto', 'local'), which is left to ray.init. The probe
+    speaks the first step of gRPC (HTTP/2 settings), which needs no token,
+    so a head with token authentication passes it and ray.init says the rest.
     """
     text = address.strip()
     if "://" in text:
@@ -111,16 +123,88 @@ def probe_ray_address(address: str) -> None:
             f"--ray-address {address!r}: expected HOST:PORT (e.g. 127.0.0.1:6379, the head's "
             "GCS address), ray://HOST:PORT or 'auto'"
         )
-    try:
-        with socket.create_connection((host, int(port_text)), timeout=RAY_ADDRESS_PROBE_S):
-            pass
-    except OSError as err:
-        reason = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+    reached, problem = _gcs_problem(host, int(port_text), time.monotonic() + RAY_ADDRESS_PROBE_S)
+    if problem and not reached:
         raise UsageError(
             f"--ray-address {address}: no Ray head answers at {host}:{port_text} "
-            f"({reason}, waited at most {RAY_ADDRESS_PROBE_S:g} s); start one with "
+            f"({problem}, waited at most {RAY_ADDRESS_PROBE_S:g} s); start one with "
             "'ray start --head' or give the address it printed"
-        ) from None
+        )
+    if problem:
+        raise UsageError(
+            f"--ray-address {address}: {host}:{port_text} is not a Ray head's GCS ({problem}, "
+            f"waited at most {RAY_ADDRESS_PROBE_S:g} s); give the address 'ray start --head' "
+            "printed (port 6379 unless --port was given)"
+        )
+
+
+def _gcs_problem(host: str, port: int, deadline: float) -> tuple[bool, str | None]:
+    """(whether something accepted a connection, why it is not a gRPC server answering before `deadline`).
+
+    The problem is None for a server that answers with HTTP/2 settings.
+    """
+    try:
+        addresses = _resolve(host, port, deadline)
+    except OSError as err:
+        return False, err.strerror or str(err)
+    if not addresses:
+        return False, "the host name did not resolve"
+    family, kind, protocol, _, sockaddr = addresses[0]
+    with socket.socket(family, kind, protocol) as connection:
+        try:
+            connection.settimeout(max(deadline - time.monotonic(), 0.01))
+            connection.connect(sockaddr)
+        except TimeoutError:
+            return False, "timed out"
+        except OSError as err:
+            return False, err.strerror or str(err)
+        if _env_flag("RAY_USE_TLS"):
+            return True, None  # a TLS GCS wants a TLS handshake first; ray.init makes it
+        header = b""  # the first frame's header: length 3 bytes, type 1, flags 1, stream id 4
+        try:
+            connection.sendall(_HTTP2_PREFACE)
+            while len(header) < 9:
+                connection.settimeout(max(deadline - time.monotonic(), 0.01))
+                chunk = connection.recv(9 - len(header))
+                if not chunk:
+                    return True, "it closed the connection without a gRPC answer"
+                header += chunk
+        except TimeoutError:
+            return True, "it accepted the connection but sent no gRPC answer"
+        except OSError as err:
+            return True, f"the connection failed after it was accepted: {err.strerror or err}"
+    if header[3] != _HTTP2_SETTINGS:
+        return True, f"it answered {header!r}, which is not gRPC"
+    return True, None
+
+
+def _resolve(host: str, port: int, deadline: float) -> list[tuple[Any, ...]]:
+    """getaddrinfo bounded by `deadline` ([] if it has not answered by then).
+
+    The resolver has no timeout of its own (a broken DNS server makes it
+    wait for tens of seconds), so it runs in a daemon thread this process
+    does not wait for.
+    """
+    result: list[Any] = []
+
+    def lookup() -> None:
+        try:
+            result.append(socket.getaddrinfo(host, port, type=socket.SOCK_STREAM))
+        except OSError as err:
+            result.append(err)
+
+    thread = threading.Thread(target=lookup, name="ray-address-lookup", daemon=True)
+    thread.start()
+    thread.join(max(deadline - time.monotonic(), 0.01))
+    if not result:
+        return []
+    if isinstance(result[0], OSError):
+        raise result[0]
+    return result[0]
+
+
+def _env_flag(name: str) -> bool:
+    return os.environ.get(name, "").strip().lower() in ("1", "true", "yes")
 
 
 def init_ray(args: argparse.Namespace, **init_kwargs: Any) -> None:

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import os
 import pickle
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -493,6 +495,78 @@ def test_input_that_would_hang_or_escape_is_refused_within_10_s(
     assert not ray_started()
     assert elapsed < 10, f"{case_id}: refused after {elapsed:.1f} s"
     print(f"refused in {elapsed:.3f} s: {case_id}")  # shown with -s: the sweep's timings
+
+
+class _Listener:
+    """A TCP server on 127.0.0.1 that is not Ray: it accepts and then stays silent, or answers HTTP/1."""
+
+    def __init__(self, reply: bytes | None) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.reply = reply
+        self.accepted: list[socket.socket] = []
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                connection, _ = self.server.accept()
+            except OSError:  # closed
+                return
+            self.accepted.append(connection)  # kept open: a silent server never hangs up
+            if self.reply is not None:
+                connection.recv(4096)
+                connection.sendall(self.reply)
+
+    def close(self) -> None:
+        for connection in self.accepted:
+            connection.close()
+        self.server.close()
+
+
+@pytest.mark.parametrize(
+    "kind, expected",
+    [
+        ("silent", "127.0.0.1:{port} is not a Ray head's GCS (it accepted the connection but sent no gRPC answer"),
+        ("http", "127.0.0.1:{port} is not a Ray head's GCS (it answered b'HTTP/1.0 "),
+        ("refused", "no Ray head answers at 127.0.0.1:1 (Connection refused"),
+        ("unresolvable", "no Ray head answers at no-such-host.invalid:6379 ("),
+    ],
+)  # fmt: skip
+def test_ray_address_that_is_not_a_ray_head_exits_within_10_s_of_the_start(
+    tmp_path: Path, kind: str, expected: str
+) -> None:
+    """The whole process, imports included: ray.init would retry such an address for minutes."""
+    listener = _Listener(None if kind == "silent" else b"HTTP/1.0 400 Bad Request\r\n\r\n")
+    address = {
+        "refused": "127.0.0.1:1",
+        "unresolvable": "no-such-host.invalid:6379",
+    }.get(kind, f"127.0.0.1:{listener.port}")
+    make_inputs(tmp_path, GOOD)
+    before = snapshot(tmp_path)
+    argv = [fill(a, tmp_path) for a in TRAIN]
+    started = time.monotonic()
+    try:
+        completed = subprocess.run(
+            [sys.executable, "-m", "dve_rllib.cli.main", *argv, "--ray-address", address],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=tmp_path,
+            env={**os.environ, "RAY_ADDRESS": ""},
+        )
+    finally:
+        listener.close()
+    elapsed = time.monotonic() - started
+    assert completed.returncode == 2, completed.stderr
+    [line] = completed.stderr.strip().splitlines()
+    assert line.startswith(f"rllib: error: --ray-address {address}: "), line
+    assert expected.replace("{port}", str(listener.port)) in line, line
+    assert snapshot(tmp_path) == before
+    if kind in ("silent", "http"):
+        assert listener.accepted, "the probe never connected"
+    assert elapsed < 10, f"{kind}: refused {elapsed:.1f} s after the process started"
+    print(f"--ray-address {kind}: refused {elapsed:.2f} s after the process started")
 
 
 def test_the_hang_sweep_adds_40_cases() -> None:
