@@ -17,6 +17,7 @@ RAY_FREE = (
     "dve_rllib.variants",
     "dve_rllib.options",
     "dve_rllib.envs",
+    "dve_rllib.envs.probe",  # imports Ray inside its functions only
     "dve_rllib.tuned_examples",
 )
 

@@ -22,6 +22,7 @@ from ray.rllib.utils.metrics import (
     NUM_ENV_STEPS_SAMPLED,
 )
 
+from dve_rllib.envs.probe import env_creation_error
 from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
 
 logger = logging.getLogger(__name__)
@@ -35,7 +36,8 @@ RESULTS_KEY = "dve"
 #: (restart_failed_env_runners, up to 1000 times), and one whose env breaks
 #: every time leaves IMPALA iterating at 0 env steps forever; a
 #: restart that works takes seconds, so 60 s of none is a dead run. The
-#: trial then fails within that plus one iteration and ENV_PROBE_TIMEOUT_S.
+#: trial then fails within that plus one iteration and the env probe's
+#: timeout (dve_rllib.envs.probe.ENV_PROBE_TIMEOUT_S).
 NO_ENV_RUNNER_LIMIT_S = 60.0
 NO_ENV_RUNNER_MIN_ITERATIONS = 3
 
@@ -178,54 +180,6 @@ def navigation_efficiencies(result: dict) -> dict[str, float]:
             )
             out[f"{name}_navigation_efficiency_x1e-2"] = efficiency * NAV_EFFICIENCY_DISPLAY_SCALE
     return out
-
-
-#: Seconds the env probe of `env_creation_error` may take (an AI2-THOR env starts Unity).
-ENV_PROBE_TIMEOUT_S = 120.0
-
-
-def env_creation_error(env: object, env_config: dict) -> str | None:
-    """What creating and resetting one env as an env runner does raises ('ValueError: ...').
-
-    The env runners' own errors are only logged by RLlib; creating one env
-    again, as a Ray task (0 CPUs) where they ran, and resetting it as their
-    first sample does, fails with the same error. None where that works,
-    where the env is a class, or where the probe runs past its timeout.
-    """
-    import ray
-
-    if not isinstance(env, str):
-        return None
-    task = ray.remote(num_cpus=0, max_retries=0)(_probe_env_reset).remote(env, env_config)
-    try:
-        return ray.get(task, timeout=ENV_PROBE_TIMEOUT_S)
-    except ray.exceptions.GetTimeoutError:
-        ray.cancel(task, force=True)
-        return None
-    except ray.exceptions.RayError as err:  # the probe's worker died (the env crashed it)
-        lines = str(err).strip().splitlines()
-        return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
-
-
-def _probe_env_reset(env: str, env_config: dict) -> str | None:
-    """Runs in the Ray task: the env's own error as 'SomeError: first line', or None."""
-    import gymnasium as gym
-    from ray.rllib.env.env_context import EnvContext
-
-    from dve_rllib.rllib_private import tune_env_creator
-
-    try:
-        creator = tune_env_creator(env)
-        context = EnvContext(env_config, worker_index=1, num_workers=1)
-        instance = creator(context) if creator is not None else gym.make(env, **env_config)
-        try:
-            instance.reset(seed=0)
-        finally:
-            instance.close()
-    except Exception as err:  # noqa: BLE001 (whatever the env raises is the answer)
-        lines = str(err).strip().splitlines()
-        return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
-    return None
 
 
 def _is_local(path: str, filesystem) -> bool:

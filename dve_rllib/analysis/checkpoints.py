@@ -40,6 +40,9 @@ from dve_rllib.checkpoint_manifest import (
 
 #: Tune's name of a trial's checkpoint directories; NNNNNN counts up, the highest is the latest.
 CHECKPOINT_DIR_NAME = re.compile(r"checkpoint_(\d+)")
+#: The files that make a directory an RLlib algorithm checkpoint.
+CHECKPOINT_MARKERS = ("rllib_checkpoint.json", "class_and_ctor_args.pkl")
+
 #: What makes a directory a Tune trial directory.
 TRIAL_FILES = ("params.json", "result.json")
 
@@ -155,10 +158,26 @@ def checkpoints_under(path: str | os.PathLike) -> list[Path]:
 
 
 def _require_dir(path: Path) -> None:
+    """AnalysisError naming `path` unless it is a directory (a checkpoint, trial or experiment)."""
     if not path.exists():
         raise AnalysisError(f"{path}: no such checkpoint")
     if not path.is_dir():
         raise AnalysisError(f"{path}: a checkpoint is a directory, this is a file")
+
+
+def _require_checkpoint(root: Path) -> None:
+    """AnalysisError naming `root` unless it is a directory with RLlib's checkpoint files.
+
+    The one check of what a checkpoint is, before its manifest is verified,
+    its class read or its files opened; nothing is read here.
+    """
+    _require_dir(root)
+    missing = [name for name in CHECKPOINT_MARKERS if not (root / name).is_file()]
+    if missing:
+        raise AnalysisError(
+            f"{root}: not an RLlib algorithm checkpoint (no {missing[0]}; pass a "
+            "checkpoint_NNNNNN directory or the trial directory that holds them)"
+        )
 
 
 def read_checkpoint(path: str | os.PathLike) -> CheckpointInfo:
@@ -170,13 +189,8 @@ def read_checkpoint(path: str | os.PathLike) -> CheckpointInfo:
     from ray.rllib.algorithms.algorithm import Algorithm
 
     path = Path(path).expanduser().resolve()
-    _require_dir(path)
+    _require_checkpoint(path)
     ctor_file = path / ctor_file_name()
-    if not ctor_file.is_file():
-        raise AnalysisError(
-            f"{path}: not an RLlib algorithm checkpoint (no {ctor_file.name}; pass a "
-            "checkpoint_NNNNNN directory or the trial directory that holds them)"
-        )
     try:
         with ctor_file.open("rb") as handle:
             ctor = pickle.load(handle)
@@ -198,9 +212,6 @@ def _config_dict(ctor: dict[str, Any]) -> dict[str, Any]:
         return {}
     return config.to_dict() if hasattr(config, "to_dict") else dict(config)
 
-
-#: The files that make a directory an RLlib algorithm checkpoint.
-CHECKPOINT_MARKERS = ("rllib_checkpoint.json", "class_and_ctor_args.pkl")
 
 #: What ``rllib`` says to do with a checkpoint that fails verification.
 TRUST_HINT = (
@@ -259,14 +270,7 @@ def verify_checkpoint(path: str | os.PathLike[str], *, trust: bool = False) -> l
     unpickles.
     """
     root = Path(path)
-    if not root.is_dir():
-        raise AnalysisError(f"{root}: no such checkpoint directory")
-    missing = [name for name in CHECKPOINT_MARKERS if not (root / name).is_file()]
-    if missing:
-        raise AnalysisError(
-            f"{root}: not an RLlib algorithm checkpoint (no {missing[0]}; pass a "
-            "checkpoint_NNNNNN directory or the trial directory that holds them)"
-        )
+    _require_checkpoint(root)
     problems = _manifest_problems(root)
     if problems and not trust:
         raise AnalysisError(problems[0])
@@ -352,14 +356,7 @@ def check_checkpoint_files(path: str | os.PathLike[str]) -> None:
     a CNN-LSTM agent.
     """
     root = Path(path)
-    if not root.is_dir():
-        raise AnalysisError(f"{root}: no such checkpoint directory")
-    missing = [name for name in CHECKPOINT_MARKERS if not (root / name).is_file()]
-    if missing:
-        raise AnalysisError(
-            f"{root}: not an RLlib checkpoint (no {missing[0]}); expected a checkpoint_NNNNNN "
-            "directory written by Algorithm.save_to_path or Tune"
-        )
+    _require_checkpoint(root)
     for file in state_files(root):
         try:
             if file.suffix == ".pkl":

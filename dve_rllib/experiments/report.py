@@ -16,7 +16,8 @@ import re
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from dve_rllib.experiments.build import PreparedExperiment, tune_env_creator
+from dve_rllib.envs.probe import env_creation_error
+from dve_rllib.experiments.build import PreparedExperiment
 from dve_rllib.experiments.files import ExperimentSpec
 from dve_rllib.experiments.output import print_error
 
@@ -157,7 +158,9 @@ def _ranked(results: Sequence[Result], metric: str, mode: str) -> list[Result]:
 
 def _print_failure(spec: ExperimentSpec, result: Result, trial_config: dict) -> None:
     cause = root_cause(result.error)
-    env_cause = _env_creation_error(spec.env, trial_config)
+    # A remote env runner that cannot create its env makes RLlib fail the
+    # trial with an unrelated error (or none): the env's own comes from a probe.
+    env_cause = env_creation_error(spec.env, dict(trial_config.get("env_config") or {}))
     if env_cause is not None:
         also = "" if env_cause == cause else f"; the trial itself reported {cause}"
         cause = f"{env_cause} (raised creating the env with this trial's env_config{also})"
@@ -165,42 +168,6 @@ def _print_failure(spec: ExperimentSpec, result: Result, trial_config: dict) -> 
         f"{spec.where}: trial {os.path.basename(result.path)} failed: "
         f"{cause}\n  (traceback: {os.path.join(result.path, 'error.txt')})"
     )
-
-
-def _env_creation_error(env: str, trial_config: dict[str, Any]) -> str | None:
-    """The error creating the trial's env raises on the cluster, or None.
-
-    When a remote env runner cannot create its env, RLlib 2.60 (with the
-    default restart_failed_env_runners=True) only logs the env's error and
-    the trial then fails with an unrelated IndexError in
-    EnvRunnerGroup.get_spaces. Creating one env again, as a Ray task where
-    the env runners ran, recovers the real cause.
-    """
-    import ray
-
-    probe = ray.remote(num_cpus=0, max_retries=0)(probe_env)
-    task = probe.remote(env, dict(trial_config.get("env_config") or {}))
-    try:
-        ray.get(task, timeout=300)
-    except ray.exceptions.GetTimeoutError:
-        ray.cancel(task, force=True)
-        return None
-    except Exception as err:  # noqa: BLE001 (whatever the env raises is the answer)
-        return root_cause(err)
-    return None
-
-
-def probe_env(env: str, env_config: dict[str, Any]) -> None:
-    """Creates and closes one env the way RLlib's single-agent env runners do."""
-    import gymnasium as gym
-    from ray.rllib.env.env_context import EnvContext
-
-    creator = tune_env_creator(env)
-    if creator is not None:
-        instance = creator(EnvContext(env_config, worker_index=1, num_workers=1))
-    else:
-        instance = gym.make(env, **env_config)
-    instance.close()
 
 
 def root_cause(error: BaseException) -> str:

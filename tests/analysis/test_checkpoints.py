@@ -15,6 +15,7 @@ from dve_rllib.analysis.checkpoints import ctor_file_name, read_checkpoint, reso
 def fake_checkpoint(path: Path) -> Path:
     """A directory that looks like an algorithm checkpoint to resolve_checkpoint."""
     path.mkdir(parents=True)
+    (path / "rllib_checkpoint.json").write_text('{"type": "Algorithm"}')
     (path / ctor_file_name()).write_bytes(b"")
     return path
 
@@ -70,6 +71,7 @@ def test_paths_that_hold_no_checkpoint_are_refused_with_the_path(tmp_path):
 def test_a_checkpoint_of_something_else_than_an_algorithm_is_refused(tmp_path):
     learner_group = tmp_path / "learner_group"
     learner_group.mkdir()
+    (learner_group / "rllib_checkpoint.json").write_text('{"type": "LearnerGroup"}')
     with open(learner_group / ctor_file_name(), "wb") as handle:
         pickle.dump({"class": dict, "ctor_args_and_kwargs": ((), {})}, handle)
     with pytest.raises(

@@ -268,3 +268,71 @@ def test_without_ray_address_it_starts_and_stops_its_own_loopback_instance(tmp_p
     assert "trained 1 iteration(s)" in completed.stdout
     assert "InvalidAuthToken" not in completed.stdout + completed.stderr
     assert (tmp_path / "PPO_CartPole-v1").is_dir()
+
+
+def test_env_runners_whose_env_cannot_start_end_the_run_with_the_envs_error(ray_cluster, tmp_path):
+    """DVEIMPALA with navigation targets absent from its only scene: exit 1, the env's error.
+
+    The driver's env_config check passes (Fridge is a kitchen target); the
+    env's first reset raises, so the one env runner never samples. RLlib
+    only logs that and IMPALA would iterate at 0 env steps for ever; the
+    algorithm's NoEnvRunnerError (after NO_ENV_RUNNER_LIMIT_S) ends the
+    trial, and the summary names the env's own ValueError. The stop
+    condition is far away, so only the bound can end the run.
+    """
+    import time
+
+    from dve_rllib.algorithms.dve_algorithm import NO_ENV_RUNNER_LIMIT_S
+
+    spec = {
+        "nav-no-target": {
+            "env": "navigation",
+            "run": "DVEIMPALA",
+            "stop": {"training_iteration": 100000},
+            "config": {
+                "num_learners": 0,
+                "num_env_runners": 1,
+                "num_envs_per_env_runner": 1,
+                "rollout_fragment_length": 16,
+                "train_batch_size_per_learner": 64,
+                "min_time_s_per_iteration": 1,
+                "evaluation_num_env_runners": 0,
+                "env_config": {
+                    "backend": "miniworld",
+                    "frame_width": 32,
+                    "frame_height": 32,
+                    "room_types": ["kitchen"],
+                    # A kitchen target; the scene holds a bowl, a garbage can and a toaster.
+                    "scenes": ["miniworld_kitchen_1"],
+                    "targets": ["Fridge"],
+                    "cache_dir": str(tmp_path / "lattices"),
+                    "seed": 0,
+                },
+                "model_config": {
+                    "cnn_channels": [4, 8],
+                    "lstm_cell_size": 16,
+                    "max_seq_len": 16,
+                    "nav_embed_dim": 8,
+                    "nav_action_embed_dim": 4,
+                },
+            },
+        }
+    }
+    path = tmp_path / "nav.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    started = time.monotonic()
+    done = rllib(
+        "train", "file", str(path), "--storage-path", str(tmp_path / "results"),
+        cluster=ray_cluster, timeout=300,
+    )  # fmt: skip
+    took = time.monotonic() - started
+    assert done.returncode == 1, done.stderr[-3000:]
+    errors = [line for line in done.stderr.splitlines() if line.startswith("rllib: error: ")]
+    assert len(errors) == 1, done.stderr[-3000:]
+    assert "trial " in errors[0] and " failed: " in errors[0], errors[0]
+    # The env's own error, not RLlib's or Tune's.
+    assert "ValueError: no scene among {'kitchen': ['miniworld_kitchen_1']} contains" in errors[0]
+    assert "Traceback" not in done.stderr
+    # The bound, plus the trial's start, one iteration and the env probes.
+    assert NO_ENV_RUNNER_LIMIT_S <= took < NO_ENV_RUNNER_LIMIT_S + 60, took
+    print(f"env runners that cannot start: exit 1 after {took:.1f} s")
