@@ -61,10 +61,11 @@ spec:
       # tasks: losing it ends the cluster.
       num-cpus: "0"
       # The dashboard (and its job API) on the head's loopback only: nothing
-      # outside this pod needs it for a RayCluster (KubeRay's default head probes
-      # run wget on localhost inside the container; the autoscaler is a sidecar
-      # here; `kubectl port-forward` connects inside the pod). KubeRay's own
-      # default is 0.0.0.0, every pod interface.
+      # outside this pod needs it for a RayCluster (KubeRay's probes for Ray
+      # >= 2.53 ask the dashboard agent, port 52365, not the dashboard; the
+      # autoscaler is a sidecar here; `kubectl port-forward` connects inside
+      # the pod). KubeRay's own default is 0.0.0.0, every pod interface
+      # (cluster/README.md, "What the KubeRay operator adds").
       dashboard-host: "127.0.0.1"
     template:
       metadata:
@@ -72,6 +73,11 @@ spec:
         labels:
           app.kubernetes.io/part-of: dve-rllib
       spec:
+        # Volumes' files belong to group `users` (gid 100), the group of the
+        # image's user `ray` (uid 1000): it reads the checkpoint key's Secret.
+        securityContext:
+          fsGroup: 100
+          fsGroupChangePolicy: OnRootMismatch
         containers:
           - name: ray-head
             image: registry.example.com/dve_rllib:0.1.0-cu128
@@ -85,6 +91,9 @@ spec:
                     key: auth_token
               - name: RAY_USAGE_STATS_ENABLED
                 value: "0"
+              # The checkpoint key, from the Secret mounted below.
+              - name: DVE_CHECKPOINT_KEY_PATH
+                value: /etc/dve_rllib/checkpoint_key
             ports:
               - containerPort: 6379
                 name: gcs-server
@@ -104,6 +113,9 @@ spec:
                 mountPath: /mnt/results
               - name: dshm
                 mountPath: /dev/shm
+              - name: checkpoint-key
+                mountPath: /etc/dve_rllib
+                readOnly: true
         volumes:
           - name: results
             persistentVolumeClaim:
@@ -112,6 +124,13 @@ spec:
           - name: dshm
             emptyDir:
               medium: Memory
+          # The key that signs and verifies checkpoints, the same in every pod
+          # (cluster/README.md, "Checkpoint key"): read-only, mode 0400, to which
+          # the pod's fsGroup adds read for group `users`, the image's user's group.
+          - name: checkpoint-key
+            secret:
+              secretName: dve-rllib-checkpoint-key
+              defaultMode: 0400
   workerGroupSpecs:
     # The learners: one pod holds all 4 GPUs of a trial (NCCL within one
     # machine). num-cpus 0: learners reserve no CPU when they have a GPU, so
@@ -127,6 +146,11 @@ spec:
           labels:
             app.kubernetes.io/part-of: dve-rllib
         spec:
+          # Volumes' files belong to group `users` (gid 100), the group of the
+          # image's user `ray` (uid 1000): it reads the checkpoint key's Secret.
+          securityContext:
+            fsGroup: 100
+            fsGroupChangePolicy: OnRootMismatch
           # GPU node pools are usually tainted so that only GPU pods land there.
           tolerations:
             - key: nvidia.com/gpu
@@ -145,6 +169,9 @@ spec:
                       key: auth_token
                 - name: RAY_USAGE_STATS_ENABLED
                   value: "0"
+                # The checkpoint key, from the Secret mounted below.
+                - name: DVE_CHECKPOINT_KEY_PATH
+                  value: /etc/dve_rllib/checkpoint_key
               resources:
                 requests:
                   cpu: "8"
@@ -159,6 +186,9 @@ spec:
                   mountPath: /mnt/results
                 - name: dshm
                   mountPath: /dev/shm
+                - name: checkpoint-key
+                  mountPath: /etc/dve_rllib
+                  readOnly: true
           volumes:
             - name: results
               persistentVolumeClaim:
@@ -166,6 +196,13 @@ spec:
             - name: dshm
               emptyDir:
                 medium: Memory
+            # The key that signs and verifies checkpoints, the same in every pod
+            # (cluster/README.md, "Checkpoint key"): read-only, mode 0400, to which
+            # the pod's fsGroup adds read for group `users`, the image's user's group.
+            - name: checkpoint-key
+              secret:
+                secretName: dve-rllib-checkpoint-key
+                defaultMode: 0400
     # Env runners (ProcGen is CPU only) and each trial's main process; one
     # pod of 8 CPUs fits a plunder_dve trial: 1 + 4 + 1 evaluation runner.
     - groupName: cpu-env-runners
@@ -178,6 +215,11 @@ spec:
           labels:
             app.kubernetes.io/part-of: dve-rllib
         spec:
+          # Volumes' files belong to group `users` (gid 100), the group of the
+          # image's user `ray` (uid 1000): it reads the checkpoint key's Secret.
+          securityContext:
+            fsGroup: 100
+            fsGroupChangePolicy: OnRootMismatch
           containers:
             - name: ray-worker
               image: registry.example.com/dve_rllib:0.1.0-cu128
@@ -191,6 +233,9 @@ spec:
                       key: auth_token
                 - name: RAY_USAGE_STATS_ENABLED
                   value: "0"
+                # The checkpoint key, from the Secret mounted below.
+                - name: DVE_CHECKPOINT_KEY_PATH
+                  value: /etc/dve_rllib/checkpoint_key
               resources:
                 requests:
                   cpu: "8"
@@ -203,6 +248,9 @@ spec:
                   mountPath: /mnt/results
                 - name: dshm
                   mountPath: /dev/shm
+                - name: checkpoint-key
+                  mountPath: /etc/dve_rllib
+                  readOnly: true
           volumes:
             - name: results
               persistentVolumeClaim:
@@ -210,3 +258,10 @@ spec:
             - name: dshm
               emptyDir:
                 medium: Memory
+            # The key that signs and verifies checkpoints, the same in every pod
+            # (cluster/README.md, "Checkpoint key"): read-only, mode 0400, to which
+            # the pod's fsGroup adds read for group `users`, the image's user's group.
+            - name: checkpoint-key
+              secret:
+                secretName: dve-rllib-checkpoint-key
+                defaultMode: 0400

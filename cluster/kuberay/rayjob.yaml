@@ -113,6 +113,11 @@ spec:
           labels:
             app.kubernetes.io/part-of: dve-rllib
         spec:
+          # Volumes' files belong to group `users` (gid 100), the group of the
+          # image's user `ray` (uid 1000): it reads the checkpoint key's Secret.
+          securityContext:
+            fsGroup: 100
+            fsGroupChangePolicy: OnRootMismatch
           containers:
             - name: ray-head
               image: registry.example.com/dve_rllib:0.1.0-cu128
@@ -126,6 +131,9 @@ spec:
                       key: auth_token
                 - name: RAY_USAGE_STATS_ENABLED
                   value: "0"
+                # The checkpoint key, from the Secret mounted below.
+                - name: DVE_CHECKPOINT_KEY_PATH
+                  value: /etc/dve_rllib/checkpoint_key
               ports:
                 - containerPort: 6379
                   name: gcs-server
@@ -145,6 +153,9 @@ spec:
                   mountPath: /mnt/results
                 - name: dshm
                   mountPath: /dev/shm
+                - name: checkpoint-key
+                  mountPath: /etc/dve_rllib
+                  readOnly: true
           volumes:
             - name: results
               persistentVolumeClaim:
@@ -153,6 +164,13 @@ spec:
             - name: dshm
               emptyDir:
                 medium: Memory
+            # The key that signs and verifies checkpoints, the same in every pod
+            # (cluster/README.md, "Checkpoint key"): read-only, mode 0400, to which
+            # the pod's fsGroup adds read for group `users`, the image's user's group.
+            - name: checkpoint-key
+              secret:
+                secretName: dve-rllib-checkpoint-key
+                defaultMode: 0400
     workerGroupSpecs:
       # The learners: one pod holds all 4 GPUs of a trial (NCCL within one
       # machine). num-cpus 0: learners reserve no CPU when they have a GPU, so
@@ -168,6 +186,11 @@ spec:
             labels:
               app.kubernetes.io/part-of: dve-rllib
           spec:
+            # Volumes' files belong to group `users` (gid 100), the group of the
+            # image's user `ray` (uid 1000): it reads the checkpoint key's Secret.
+            securityContext:
+              fsGroup: 100
+              fsGroupChangePolicy: OnRootMismatch
             # GPU node pools are usually tainted so that only GPU pods land there.
             tolerations:
               - key: nvidia.com/gpu
@@ -186,6 +209,9 @@ spec:
                         key: auth_token
                   - name: RAY_USAGE_STATS_ENABLED
                     value: "0"
+                  # The checkpoint key, from the Secret mounted below.
+                  - name: DVE_CHECKPOINT_KEY_PATH
+                    value: /etc/dve_rllib/checkpoint_key
                 resources:
                   requests:
                     cpu: "8"
@@ -200,6 +226,9 @@ spec:
                     mountPath: /mnt/results
                   - name: dshm
                     mountPath: /dev/shm
+                  - name: checkpoint-key
+                    mountPath: /etc/dve_rllib
+                    readOnly: true
             volumes:
               - name: results
                 persistentVolumeClaim:
@@ -207,6 +236,13 @@ spec:
               - name: dshm
                 emptyDir:
                   medium: Memory
+              # The key that signs and verifies checkpoints, the same in every pod
+              # (cluster/README.md, "Checkpoint key"): read-only, mode 0400, to which
+              # the pod's fsGroup adds read for group `users`, the image's user's group.
+              - name: checkpoint-key
+                secret:
+                  secretName: dve-rllib-checkpoint-key
+                  defaultMode: 0400
       # Env runners (ProcGen is CPU only) and each trial's main process; one
       # pod of 8 CPUs fits a plunder_dve trial: 1 + 4 + 1 evaluation runner.
       - groupName: cpu-env-runners
@@ -219,6 +255,11 @@ spec:
             labels:
               app.kubernetes.io/part-of: dve-rllib
           spec:
+            # Volumes' files belong to group `users` (gid 100), the group of the
+            # image's user `ray` (uid 1000): it reads the checkpoint key's Secret.
+            securityContext:
+              fsGroup: 100
+              fsGroupChangePolicy: OnRootMismatch
             containers:
               - name: ray-worker
                 image: registry.example.com/dve_rllib:0.1.0-cu128
@@ -232,6 +273,9 @@ spec:
                         key: auth_token
                   - name: RAY_USAGE_STATS_ENABLED
                     value: "0"
+                  # The checkpoint key, from the Secret mounted below.
+                  - name: DVE_CHECKPOINT_KEY_PATH
+                    value: /etc/dve_rllib/checkpoint_key
                 resources:
                   requests:
                     cpu: "8"
@@ -244,6 +288,9 @@ spec:
                     mountPath: /mnt/results
                   - name: dshm
                     mountPath: /dev/shm
+                  - name: checkpoint-key
+                    mountPath: /etc/dve_rllib
+                    readOnly: true
             volumes:
               - name: results
                 persistentVolumeClaim:
@@ -251,3 +298,10 @@ spec:
               - name: dshm
                 emptyDir:
                   medium: Memory
+              # The key that signs and verifies checkpoints, the same in every pod
+              # (cluster/README.md, "Checkpoint key"): read-only, mode 0400, to which
+              # the pod's fsGroup adds read for group `users`, the image's user's group.
+              - name: checkpoint-key
+                secret:
+                  secretName: dve-rllib-checkpoint-key
+                  defaultMode: 0400

@@ -88,12 +88,17 @@ available_node_types:
           Ebs:
             VolumeSize: 100
 
-# The repository (the code every node runs) and the cluster's token. Ray
-# reads the token from ~/.ray/auth_token; `ray up` copies it from this machine
-# to the head, and the head copies both to every worker it starts.
+# The repository (the code every node runs), the cluster's token and the
+# checkpoint key. Ray reads the token from ~/.ray/auth_token; dve_rllib signs
+# and verifies checkpoints with the key at its default path (no
+# DVE_CHECKPOINT_KEY_PATH), and a trial runs on a worker, so every node needs
+# the same key (cluster/README.md, "Checkpoint key"). `ray up` copies both
+# files from this machine to the head, and the head copies them to every
+# worker it starts; both must exist here first.
 file_mounts:
   "~/dve_rllib": "."
   "~/.ray/auth_token": "~/.ray/auth_token"
+  "~/.config/dve_rllib/checkpoint_key": "~/.config/dve_rllib/checkpoint_key"
 
 rsync_exclude:
   - "**/.git"
@@ -104,6 +109,8 @@ rsync_filter:
 initialization_commands: []
 
 setup_commands:
+  # The key is a secret like the token: owner-only, whatever mode the copy got.
+  - chmod 700 ~/.config/dve_rllib && chmod 600 ~/.config/dve_rllib/checkpoint_key
   # `ray exec` and `ray attach` shells (drivers) use the token too.
   - grep -q 'RAY_AUTH_MODE=token' ~/.bashrc || echo 'export RAY_AUTH_MODE=token' >> ~/.bashrc
   # The install commands of cluster/README.md ("Installing"), run in the repo.

@@ -202,6 +202,31 @@ def test_launcher_copies_the_token_file_but_no_token(launcher):
     assert "RAY_AUTH_TOKEN=" not in yaml.safe_dump(launcher)
 
 
+def _default_key_path_under(home: str, monkeypatch) -> str:
+    """The checkpoint key's default path (no DVE_CHECKPOINT_KEY_PATH, no XDG_CONFIG_HOME)."""
+    from dve_rllib.checkpoint_manifest import KEY_PATH_ENV, default_key_path
+
+    monkeypatch.delenv(KEY_PATH_ENV, raising=False)
+    monkeypatch.delenv("XDG_CONFIG_HOME", raising=False)
+    monkeypatch.setenv("HOME", home)
+    return str(default_key_path())
+
+
+def test_launcher_copies_the_checkpoint_key_to_its_default_path_owner_only(launcher, monkeypatch):
+    # A trial signs on the worker that runs it, the driver verifies on the
+    # head: every node needs the key of this machine, where the code looks.
+    key = "~" + _default_key_path_under("/HOME", monkeypatch).removeprefix("/HOME")
+    assert key == "~/.config/dve_rllib/checkpoint_key"
+    assert launcher["file_mounts"].get(key) == key
+    everything = yaml.safe_dump(launcher)
+    assert "DVE_CHECKPOINT_KEY_PATH" not in everything  # the default path, on every node
+    assert not re.search(r"\b[0-9a-f]{64}\b", LAUNCHER.read_text()), "a key must not be committed"
+    # Mode 0600 (the directory 0700) before Ray starts: setup_commands run first.
+    steps = [_normalise(part) for c in launcher["setup_commands"] for part in c.split("&&")]
+    assert f"chmod 600 {key}" in steps
+    assert f"chmod 700 {key.rsplit('/', 1)[0]}" in steps
+
+
 def test_launcher_setup_commands_install_this_repo_as_the_readme_says(launcher):
     mounts = launcher["file_mounts"]
     [(remote, _)] = [(r, local) for r, local in mounts.items() if local == "."]
@@ -422,6 +447,49 @@ def test_token_auth_everywhere(raycluster, rayjob):
         assert not [d for d in _docs(path) if d["kind"] == "Secret"], (
             "a token must not be committed"
         )
+
+
+KEY_SECRET = "dve-rllib-checkpoint-key"
+KEY_SECRET_ITEM = "checkpoint_key"
+#: The group of the image's user (`ray`, uid 1000, group `users`): the Dockerfile's --chown.
+IMAGE_GROUP = ("users", 100)
+
+
+def test_every_ray_pod_reads_one_checkpoint_key_from_a_secret(raycluster, rayjob):
+    """The Secret mounted read-only in every Ray pod, DVE_CHECKPOINT_KEY_PATH pointing at it."""
+    from dve_rllib.checkpoint_manifest import KEY_PATH_ENV
+
+    for where, spec in _cluster_specs(raycluster, rayjob):
+        for group, template in _pod_templates(spec):
+            pod = template["spec"]
+            volumes = {v["name"]: v for v in pod["volumes"]}
+            secrets = [v for v in volumes.values() if v.get("secret", {}).get("secretName") == KEY_SECRET]
+            assert len(secrets) == 1, (where, group)
+            [volume] = secrets
+            # Owner-read only (YAML 0400 is octal); the pod's fsGroup gives the
+            # image's user read access through its group.
+            assert volume["secret"].get("defaultMode") == 0o400, (where, group)
+            assert pod["securityContext"]["fsGroup"] == IMAGE_GROUP[1], (where, group)
+            for container in pod["containers"]:
+                mounts = [m for m in container["volumeMounts"] if m["name"] == volume["name"]]
+                assert len(mounts) == 1 and mounts[0].get("readOnly") is True, (where, group)
+                env = {e["name"]: e for e in container["env"]}
+                assert env[KEY_PATH_ENV]["value"] == f"{mounts[0]['mountPath']}/{KEY_SECRET_ITEM}"
+    chown = next(rest for word, rest in dockerfile_instructions() if word == "COPY")
+    assert f"--chown=ray:{IMAGE_GROUP[0]}" in chown
+    for path in (RAYCLUSTER, RAYJOB):
+        assert not re.search(r"\b[0-9a-f]{64}\b", path.read_text()), "a key must not be committed"
+
+
+def test_readme_makes_the_key_and_the_secret_the_configs_use(monkeypatch):
+    text = README.read_text()
+    default = _default_key_path_under("/HOME", monkeypatch).replace("/HOME", "$HOME", 1)
+    command = (
+        f"kubectl create secret generic {KEY_SECRET} --from-file={KEY_SECRET_ITEM}={default}"
+    )
+    assert command in _normalise(text)
+    # How to make the key: the project's own function, at the default path.
+    assert "from dve_rllib.checkpoint_manifest import checkpoint_key; checkpoint_key(create=True)" in text
 
 
 def test_no_public_address(raycluster, rayjob):
