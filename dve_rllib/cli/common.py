@@ -139,25 +139,20 @@ def probe_ray_address(address: str) -> None:
 
 
 def _gcs_problem(host: str, port: int, deadline: float) -> tuple[bool, str | None]:
-    """(whether something accepted a connection, why it is not a gRPC server answering before `deadline`).
+    """(whether something accepted a connection, why it is not a gRPC server), by `deadline`.
 
-    The problem is None for a server that answers with HTTP/2 settings.
+    The problem is None for a server that answers with HTTP/2 settings in time.
     """
     try:
         addresses = _resolve(host, port, deadline)
     except OSError as err:
         return False, err.strerror or str(err)
     if not addresses:
-        return False, "the host name did not resolve"
-    family, kind, protocol, _, sockaddr = addresses[0]
-    with socket.socket(family, kind, protocol) as connection:
-        try:
-            connection.settimeout(max(deadline - time.monotonic(), 0.01))
-            connection.connect(sockaddr)
-        except TimeoutError:
-            return False, "timed out"
-        except OSError as err:
-            return False, err.strerror or str(err)
+        return False, "the host name did not resolve in time"
+    connection, problem = _connect(addresses, deadline)
+    if connection is None:
+        return False, problem
+    with connection:
         if _env_flag("RAY_USE_TLS"):
             return True, None  # a TLS GCS wants a TLS handshake first; ray.init makes it
         header = b""  # the first frame's header: length 3 bytes, type 1, flags 1, stream id 4
@@ -176,6 +171,29 @@ def _gcs_problem(host: str, port: int, deadline: float) -> tuple[bool, str | Non
     if header[3] != _HTTP2_SETTINGS:
         return True, f"it answered {header!r}, which is not gRPC"
     return True, None
+
+
+def _connect(addresses: list[tuple[Any, ...]], deadline: float) -> tuple[Any, str]:
+    """(a socket connected to the first address that accepts, or None, and why not).
+
+    Every address in turn, as socket.create_connection does ('localhost'
+    may give ::1 first and a head that listens on 127.0.0.1 only).
+    """
+    problem = "no address"
+    for family, kind, protocol, _, sockaddr in addresses:
+        connection = socket.socket(family, kind, protocol)
+        try:
+            connection.settimeout(max(deadline - time.monotonic(), 0.01))
+            connection.connect(sockaddr)
+            return connection, ""
+        except TimeoutError:
+            problem = "timed out"
+        except OSError as err:
+            problem = err.strerror or str(err)
+        connection.close()
+        if time.monotonic() >= deadline:
+            break
+    return None, problem
 
 
 def _resolve(host: str, port: int, deadline: float) -> list[tuple[Any, ...]]:

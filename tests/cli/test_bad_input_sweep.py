@@ -569,6 +569,23 @@ def test_ray_address_that_is_not_a_ray_head_exits_within_10_s_of_the_start(
     print(f"--ray-address {kind}: refused {elapsed:.2f} s after the process started")
 
 
+def test_a_server_that_answers_grpc_settings_passes_the_probe() -> None:
+    """What a Ray GCS does (a real head passes it in the integration tests that join one)."""
+    from dve_rllib.cli.common import probe_ray_address
+
+    # An empty SETTINGS frame: length 0, type 4, no flags, stream 0.
+    listener = _Listener(bytes([0, 0, 0, 4, 0, 0, 0, 0, 0]))
+    try:
+        started = time.monotonic()
+        # 'localhost' may resolve to ::1 first; the listener is on 127.0.0.1 only.
+        probe_ray_address(f"localhost:{listener.port}")
+        probe_ray_address(f"ray://127.0.0.1:{listener.port}")
+        assert time.monotonic() - started < 2
+        assert len(listener.accepted) == 2
+    finally:
+        listener.close()
+
+
 def test_the_hang_sweep_adds_40_cases() -> None:
     ids = [c[0] for c in HANG_CASES]
     assert len(ids) >= 40 and len(set(ids)) == len(ids)
