@@ -126,7 +126,7 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "ray.tune.registry",
         "_global_registry",
         "constant",
-        "dve_rllib/experiments/build.py (tune_env_creator())",
+        "dve_rllib/experiments/build.py, dve_rllib/envs/probe.py (tune_env_creator())",
         "Tune has no public lookup of a registered env creator; RLlib's env "
         "runners make the same calls",
     ),

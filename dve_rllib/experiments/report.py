@@ -157,10 +157,15 @@ def _ranked(results: Sequence[Result], metric: str, mode: str) -> list[Result]:
 
 
 def _print_failure(spec: ExperimentSpec, result: Result, trial_config: dict) -> None:
+    from dve_rllib.algorithms.dve_algorithm import NoEnvRunnerError
+
     cause = root_cause(result.error)
     # A remote env runner that cannot create its env makes RLlib fail the
-    # trial with an unrelated error (or none): the env's own comes from a probe.
-    env_cause = env_creation_error(spec.env, dict(trial_config.get("env_config") or {}))
+    # trial with an unrelated error (or none): the env's own comes from a
+    # probe. NoEnvRunnerError ran the same probe and names what it raised.
+    env_cause = None
+    if not cause.startswith(f"{NoEnvRunnerError.__name__}:"):
+        env_cause = env_creation_error(spec.env, dict(trial_config.get("env_config") or {}))
     if env_cause is not None:
         also = "" if env_cause == cause else f"; the trial itself reported {cause}"
         cause = f"{env_cause} (raised creating the env with this trial's env_config{also})"

@@ -329,10 +329,12 @@ def test_env_runners_whose_env_cannot_start_end_the_run_with_the_envs_error(ray_
     assert done.returncode == 1, done.stderr[-3000:]
     errors = [line for line in done.stderr.splitlines() if line.startswith("rllib: error: ")]
     assert len(errors) == 1, done.stderr[-3000:]
-    assert "trial " in errors[0] and " failed: " in errors[0], errors[0]
-    # The env's own error, not RLlib's or Tune's.
-    assert "ValueError: no scene among {'kitchen': ['miniworld_kitchen_1']} contains" in errors[0]
-    assert "Traceback" not in done.stderr
-    # The bound, plus the trial's start, one iteration and the env probes.
+    assert " failed: NoEnvRunnerError: no env runner of 1 has sampled a step in " in errors[0]
+    # The env's own error, not RLlib's or Tune's (the env runner's log above
+    # it has the remote traceback, as Ray prints it).
+    env_error = "ValueError: no scene among {'kitchen': ['miniworld_kitchen_1']} contains"
+    assert f"raises {env_error}" in errors[0], errors[0]
+    # The bound, plus the trial's start, a few iterations and the env probe
+    # (about 80 s here on 2 busy cores; the probe may take up to its timeout).
     assert NO_ENV_RUNNER_LIMIT_S <= took < NO_ENV_RUNNER_LIMIT_S + 60, took
     print(f"env runners that cannot start: exit 1 after {took:.1f} s")
