@@ -536,8 +536,9 @@ def evaluation_env_config(train_env_config: Mapping[str, Any]) -> dict[str, Any]
     ``[start_level + num_levels, start_level + num_levels + test_num_levels)``
     (``test_num_levels`` 0 or absent: every seed from there up to 2**31-1, excluded), so they never
     overlap ``[start_level, start_level + num_levels)``. Use the whole dict as
-    ``config.evaluation(evaluation_config={"env_config": ...})``: RLlib replaces
-    env_config there rather than merging it.
+    ``config.evaluation(evaluation_config={"env_config": ...})`` (RLlib merges
+    it over the training env_config key by key, so the whole dict leaves no
+    training key behind).
     """
     config = {k: v for k, v in train_env_config.items() if k != "level_split"}
     config["level_split"] = "test"

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dve_rllib.experiments.errors import ExperimentError, describe
+from dve_rllib.experiments.files import deep_merge
 from dve_rllib.experiments.search_spaces import is_search_space
 
 #: Env name -> the env_config keys that are paths (made absolute in the driver).
@@ -76,9 +77,10 @@ def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
     """ExperimentError naming the key, value and what is allowed, for a bad env_config.
 
     `config` is one concrete (search spaces resolved) experiment config; its
-    `env_config` and, where set, `evaluation_config.env_config` (which RLlib
-    uses instead of, not merged over, the training one) are checked. Envs
-    other than the project's are left to themselves.
+    `env_config` and, where set, `evaluation_config.env_config` merged over
+    it (as RLlib's ``AlgorithmConfig.environment`` deep-merges it, so an
+    evaluation env_config may name only what differs, e.g. the split) are
+    checked. Envs other than the project's are left to themselves.
     """
     checks = {"procgen": _procgen, "dve_testbed": _testbed, "navigation": _navigation}
     if env not in checks:
@@ -86,7 +88,10 @@ def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
     configs = [("env_config", config.get("env_config"))]
     evaluation = config.get("evaluation_config")
     if isinstance(evaluation, dict) and "env_config" in evaluation:
-        configs.append(("evaluation_config.env_config", evaluation["env_config"]))
+        merged = evaluation["env_config"]
+        if isinstance(merged, Mapping) and isinstance(config.get("env_config"), Mapping):
+            merged = deep_merge(config["env_config"], merged)
+        configs.append(("evaluation_config.env_config", merged))
     for key, env_config in configs:
         env_config = {} if env_config is None else env_config
         if not isinstance(env_config, Mapping):
