@@ -381,11 +381,34 @@ def _progress_reporter(item: PreparedExperiment, experiment_path: str) -> Any:
         print_intermediate_tables=True,
         metric=None if rank_in_tune else item.metric,
         mode=None if rank_in_tune else item.mode,
-        sort_by_metric=True,
+        # The reporter ranks the trials itself (ranked_trials): Tune's own sort
+        # compares None with numbers and fails the run when a finished trial
+        # never reported the metric (no training episode ended) beside one
+        # that did.
+        sort_by_metric=False,
+        rank_by=item.metric,
+        rank_mode=item.mode,
     )
 
 
-def _reporter(experiment_path: str, **kwargs: Any) -> Any:
+def ranked_trials(trials: list[Any], metric: str | None, mode: str | None) -> list[Any]:
+    """The trials best first by ``metric`` (``mode`` max or min); those without a number last."""
+    if metric is None or mode not in ("max", "min"):
+        return list(trials)
+
+    def key(trial: Any) -> tuple[int, float]:
+        result = getattr(trial, "last_result", None)
+        value = lookup(result, metric) if isinstance(result, dict) else None
+        if not finite(value):
+            return (1, 0.0)
+        return (0, -value if mode == "max" else value)
+
+    return sorted(trials, key=key)  # stable: unranked trials keep their order
+
+
+def _reporter(
+    experiment_path: str, rank_by: str | None = None, rank_mode: str | None = None, **kwargs: Any
+) -> Any:
     """Tune's CLIReporter, its "Result logdir" line naming where the results go.
 
     Tune prints the driver's staging directory in Ray's session temp dir
@@ -398,7 +421,8 @@ def _reporter(experiment_path: str, **kwargs: Any) -> Any:
     class Reporter(CLIReporter):
         def report(self, trials: list[Any], done: bool, *sys_info: str) -> None:
             # CLIReporter's private table builder (listed in dve_rllib.rllib_private).
-            text = self._progress_str(trials, done, *sys_info)
+            ranked = ranked_trials(trials, rank_by, rank_mode)
+            text = self._progress_str(ranked, done, *sys_info)
             print(re.sub(r"(?m)^Result logdir: .*$", f"Result logdir: {experiment_path}", text))
 
     return Reporter(**kwargs)

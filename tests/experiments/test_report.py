@@ -194,3 +194,24 @@ def test_the_progress_table_names_the_storage_path(capsys: pytest.CaptureFixture
     out = capsys.readouterr().out
     assert "Result logdir: /runs/coinrun-short" in out
     assert "driver_artifacts" not in out
+
+
+def test_the_progress_table_ranks_trials_without_the_metric_last_instead_of_failing():
+    # Tune's own sort (sort_by_metric) raised TypeError comparing None with a
+    # number once a finished trial had no training episode yet beside one that had.
+    def trial(name, result):
+        return SimpleNamespace(name=name, last_result=result)
+
+    trials = [
+        trial("none", {"env_runners": {"episode_return_mean": None}}),
+        trial("low", {"env_runners": {"episode_return_mean": 1.0}}),
+        trial("missing", {}),
+        trial("nan", {"env_runners/episode_return_mean": float("nan")}),
+        trial("high", {"env_runners/episode_return_mean": 3.0}),
+    ]
+    metric = "env_runners/episode_return_mean"
+    names = [t.name for t in runner.ranked_trials(trials, metric, "max")]
+    assert names == ["high", "low", "none", "missing", "nan"]
+    names = [t.name for t in runner.ranked_trials(trials, metric, "min")]
+    assert names == ["low", "high", "none", "missing", "nan"]
+    assert runner.ranked_trials(trials, None, None) == trials
