@@ -487,7 +487,8 @@ def select_and_test(
         )
     # Every checkpoint is read (and judged) before the first episode is played.
     infos = [[_navigation_info(c) for c in checkpoints] for _, checkpoints in trials]
-    rows = [agent_label(i[-1]) for i in infos] if labels is None else list(labels)
+    agents = [agent_label(i[-1]) for i in infos] if labels is None else list(labels)
+    rows = list(agents)
     if labels is None:
         rows = [
             f"{label} [{trial.name}]" if rows.count(label) > 1 else label
@@ -503,7 +504,7 @@ def select_and_test(
         "progress": progress,
     }
     results = []
-    for (trial, _), trial_infos, label in zip(trials, infos, rows, strict=True):
+    for (trial, _), trial_infos, label, agent in zip(trials, infos, rows, agents, strict=True):
         val = []
         for k, info in enumerate(trial_infos, 1):
             say(f"{label}: {info.path.name} ({k}/{len(trial_infos)}) on val")
@@ -519,6 +520,7 @@ def select_and_test(
             {
                 "trial": str(trial),
                 "label": label,
+                "agent": agent,  # the label shared by an agent's runs (seeds)
                 "algorithm": chosen.algorithm,
                 "variant": variant_of(chosen.config),
                 "val": [_without_episodes(r) for r in val],
@@ -548,6 +550,41 @@ def _without_episodes(report: Mapping[str, Any]) -> dict[str, Any]:
 def _percent(report: Mapping[str, Any], key: str) -> str:
     value = report.get(key)
     return "–" if value is None else f"{100 * value:.1f}"
+
+
+#: The paper's navigation metrics: (key of a test report, column header, scale, digits).
+_TABLE_METRICS = (
+    ("spl", "SPL (%)", 100.0, 1),
+    ("success", "Success (%)", 100.0, 1),
+    ("total_reward", "Total Reward", 1.0, 3),
+)
+
+
+def agent_rows(report: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The paper's rows: per agent (its runs pooled, e.g. the seeds), mean and sample std.
+
+    Each row: ``agent``, ``runs`` and, per metric of the paper's table
+    (spl, success, total_reward, on test, at the selected checkpoints),
+    ``<metric>_mean`` and ``<metric>_std`` (ddof 1; NaN for one run). Agents
+    in the order of their first run.
+    """
+    by_agent: dict[str, list[Mapping[str, Any]]] = {}
+    for trial in report["trials"]:
+        by_agent.setdefault(trial.get("agent", trial["label"]), []).append(trial["test"])
+    rows = []
+    for agent, tests in by_agent.items():
+        row: dict[str, Any] = {"agent": agent, "runs": len(tests)}
+        for key, _, _, _ in _TABLE_METRICS:
+            values = np.array([float(t[key]) for t in tests])
+            row[f"{key}_mean"] = float(values.mean())
+            row[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+        rows.append(row)
+    return rows
+
+
+def _mean_std(row: Mapping[str, Any], key: str, scale: float, digits: int) -> str:
+    mean, std = scale * row[f"{key}_mean"], scale * row[f"{key}_std"]
+    return f"{mean:.{digits}f}" if row["runs"] == 1 else f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
 def selection_markdown(report: Mapping[str, Any]) -> str:
@@ -595,6 +632,19 @@ def selection_markdown(report: Mapping[str, Any]) -> str:
         for name, (spl, success, reward) in PAPER_TABLE.items()
     )
     first = trials[0]["test"]
+    pooled = agent_rows(report)
+    by_agent = markdown_table(
+        ("Agent", "Runs", *(header for _, header, _, _ in _TABLE_METRICS)),
+        [
+            (
+                row["agent"],
+                row["runs"],
+                *(_mean_std(row, key, scale, digits) for key, _, scale, digits in _TABLE_METRICS),
+            )
+            for row in pooled
+        ],
+        align="lr" + "r" * len(_TABLE_METRICS),
+    )
     return "\n".join(
         [
             "## Navigation: test split, checkpoint selected on val",
@@ -603,9 +653,15 @@ def selection_markdown(report: Mapping[str, Any]) -> str:
             f"{'sampled' if report['explore'] else 'greedy'} actions); the checkpoint with the "
             "best val success (ties: SPL, then the earliest).",
             "",
-            main,
+            "### The paper's rows: each agent's runs pooled (mean ± sample std over runs)",
+            "",
+            by_agent,
             "",
             f"The paper (AI2-THOR, SPL / Success / Total Reward): {paper}.",
+            "",
+            "### Each run",
+            "",
+            main,
             "",
             "### SAVN's buckets (episodes with shortest path length L >= 1 and >= 5)",
             "",

@@ -4,6 +4,7 @@ Training, a real checkpoint and MiniWorld: tests/integration/test_navigation_tra
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from dve_rllib.analysis.checkpoints import CheckpointInfo
 from dve_rllib.analysis.navigation_eval import (
     DEFAULT_EPISODES_PER_ROOM_TYPE,
     agent_label,
+    agent_rows,
     best_checkpoint,
     find_trials,
     is_navigation_checkpoint,
@@ -241,3 +243,37 @@ def test_the_markdown_table_has_the_papers_columns_in_percent():
     assert "| A3C | 14.3 | 31.8 | 10.0 | 25.0 |" in lines
     assert "| Dynamic A3C (Sparse DVE) | checkpoint_000010 | 16.4 | 37.5 | 4 |" in lines
     assert "A3C 14.3 / 31.8 / 1.413; Dynamic A3C 15.4 / 36.5 / 1.638" in text
+
+
+def test_the_papers_rows_pool_each_agents_seeds_as_mean_and_sample_std():
+    runs = [
+        ("A3C [s0]", "A3C", 0.10, 0.30, 1.0),
+        ("Dynamic A3C [s0]", "Dynamic A3C", 0.20, 0.40, 2.0),
+        ("A3C [s1]", "A3C", 0.20, 0.50, 2.0),
+        ("A3C [s2]", "A3C", 0.30, 0.40, 3.0),
+    ]
+    trials = []
+    for label, agent, spl, success, reward in runs:
+        trials.append({**synthetic_trial(label, spl, success, reward), "agent": agent})
+    report = {"seed": 0, "explore": True, "trials": trials}
+    [a3c, dynamic] = agent_rows(report)
+    assert (a3c["agent"], a3c["runs"], dynamic["agent"], dynamic["runs"]) == (
+        "A3C", 3, "Dynamic A3C", 1
+    )
+    # By hand: SPL 0.1, 0.2, 0.3 -> mean 0.2, sample std 0.1; success 0.3, 0.5, 0.4 ->
+    # 0.4, 0.1; reward 1, 2, 3 -> 2, 1.
+    assert a3c["spl_mean"] == pytest.approx(0.2) and a3c["spl_std"] == pytest.approx(0.1)
+    assert a3c["success_mean"] == pytest.approx(0.4)
+    assert a3c["success_std"] == pytest.approx(0.1)
+    assert a3c["total_reward_mean"] == pytest.approx(2.0)
+    assert a3c["total_reward_std"] == pytest.approx(1.0)
+    assert math.isnan(dynamic["spl_std"])
+    lines = selection_markdown(report).splitlines()
+    start = lines.index("| Agent | Runs | SPL (%) | Success (%) | Total Reward |")
+    assert lines[start + 2 : start + 4] == [
+        "| A3C | 3 | 20.0 ± 10.0 | 40.0 ± 10.0 | 2.000 ± 1.000 |",
+        "| Dynamic A3C | 1 | 20.0 | 40.0 | 2.000 |",
+    ]
+    # Without "agent" (reports written before it existed) each label is its own agent.
+    old = {"seed": 0, "explore": True, "trials": [synthetic_trial("A3C", 0.1, 0.3, 1.0)]}
+    assert [r["agent"] for r in agent_rows(old)] == ["A3C"]
