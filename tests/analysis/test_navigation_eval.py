@@ -258,7 +258,10 @@ def test_the_papers_rows_pool_each_agents_seeds_as_mean_and_sample_std():
     report = {"seed": 0, "explore": True, "trials": trials}
     [a3c, dynamic] = agent_rows(report)
     assert (a3c["agent"], a3c["runs"], dynamic["agent"], dynamic["runs"]) == (
-        "A3C", 3, "Dynamic A3C", 1
+        "A3C",
+        3,
+        "Dynamic A3C",
+        1,
     )
     # By hand: SPL 0.1, 0.2, 0.3 -> mean 0.2, sample std 0.1; success 0.3, 0.5, 0.4 ->
     # 0.4, 0.1; reward 1, 2, 3 -> 2, 1.
