@@ -444,6 +444,48 @@ TABLE1_TINY_CONFIG = {
 }
 
 
+#: navigation_table.yaml in minutes on 2 CPUs: 32x32 MiniWorld kitchens exported in
+#: SAVN's offline format (NAVIGATION_TABLE_TINY_EXPORT, frames only) read through
+#: savn_offline, two training and two val scenes, one target, a small CNN-LSTM,
+#: one seed, 2 iterations; `rllib analyze navigation-select` then needs the
+#: kitchens of the test split too (it drops the training scenes for test).
+NAVIGATION_TABLE_TINY_DATA = "data/miniworld_offline"
+NAVIGATION_TABLE_TINY_EXPORT = (
+    "miniworld_kitchen_1",
+    "miniworld_kitchen_2",
+    "miniworld_kitchen_21",
+    "miniworld_kitchen_23",
+    "split:test:kitchen",
+)
+NAVIGATION_TABLE_TINY_STOP = {"training_iteration": 2}
+_TINY_NAV_ENV = {
+    "data_dir": NAVIGATION_TABLE_TINY_DATA,
+    "images_file_name": "images.hdf5",
+    "room_types": ["kitchen"],
+    "targets": ["Fridge"],
+}
+NAVIGATION_TABLE_TINY_CONFIG = {
+    "seed": {"grid_search": [0]},
+    "env_config": {**_TINY_NAV_ENV, "scenes": ["FloorPlan1_physics", "FloorPlan2_physics"]},
+    "num_env_runners": 1,
+    "num_envs_per_env_runner": 2,
+    "rollout_fragment_length": 16,
+    "train_batch_size_per_learner": 32,
+    "model_config": {
+        "cnn_channels": [8, 16],
+        "lstm_cell_size": 32,
+        "max_seq_len": 16,
+        "nav_dropout": 0.0,
+    },
+    "evaluation_interval": 1,
+    "evaluation_duration": 2,
+    "evaluation_num_env_runners": 0,
+    "evaluation_config": {
+        "env_config": {**_TINY_NAV_ENV, "scenes": ["FloorPlan21_physics", "FloorPlan23_physics"]}
+    },
+}
+
+
 def table1_experiments() -> dict:
     """Table 1 in one file: every game x variant x seed at the paper's setting.
 
@@ -511,8 +553,15 @@ NAVIGATION_TABLE_HEADER = """\
 #     rllib analyze navigation-select results/navtable/navtable-* --out navtable
 # SAVN and Dynamic SAVN: their experiments join this file when the SAVN
 # algorithm lands (NAVIGATION_TABLE_METHODS in generate.py).
-# One trial needs 14 CPUs; on a Ray cluster (cluster/) add --ray-address.
-# docs/results.md: a run of minutes on 2 CPUs on exported MiniWorld scenes.
+# One trial needs 14 CPUs; on a Ray cluster (cluster/) add --ray-address and
+# the same file runs unchanged. On 2 CPUs, in minutes, on exported MiniWorld
+# kitchens (1 seed, 2 iterations, a small model; docs/results.md):
+#     rllib navigation export-miniworld --out {data} --no-features \\
+#       --frame-width 32 --frame-height 32 --scenes {export}
+#     rllib train file tuned_examples/{file} --storage-path results/navtable \\
+#       --stop '{stop}' \\
+#       --config '{config}'
+#     rllib analyze navigation-select results/navtable/navtable-* --episodes 4 --out navtable
 """
 
 
@@ -554,6 +603,10 @@ def all_files() -> dict[str, str]:
         file="navigation_table.yaml",
         methods=", ".join(NAVIGATION_VARIANTS[k][0] for k in NAVIGATION_TABLE_METHODS),
         seeds=len(NAVIGATION_TABLE_SEEDS),
+        data=NAVIGATION_TABLE_TINY_DATA,
+        export=" ".join(NAVIGATION_TABLE_TINY_EXPORT),
+        stop=_json(NAVIGATION_TABLE_TINY_STOP),
+        config=_json(NAVIGATION_TABLE_TINY_CONFIG),
     ) + _dump(navigation_table_experiments())
     title, experiment = k1_k2_search()
     files["coinrun_k1_k2_search.yaml"] = SEARCH_HEADER.format(

@@ -1,0 +1,169 @@
+"""Each of the paper's tables as one command, at the tiny scale, end to end on the session's cluster.
+
+``tuned_examples/table1.yaml`` with its two documented overrides trains every
+game x variant (one seed) for one iteration, and ``rllib results`` renders
+Table 1 and the curves from its storage path; ``tuned_examples/
+navigation_table.yaml`` on exported MiniWorld kitchens trains every method,
+and ``rllib analyze navigation-select`` renders the paper's navigation rows.
+Real ProcGen, MiniWorld, Ray Tune and RLlib throughout.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dve_rllib.tuned_examples import generate
+from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANT_SLUGS
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def rllib(*args: str, cluster=None, timeout: int = 900) -> subprocess.CompletedProcess:
+    address = ["--ray-address", cluster.address] if cluster is not None else []
+    return subprocess.run(
+        [sys.executable, "-m", "dve_rllib.cli.main", *args, *address],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+    )
+
+
+def test_table1_at_the_tiny_scale_renders_every_game_and_variant(ray_cluster, tmp_path):
+    storage, out = tmp_path / "table1", tmp_path / "out"
+    done = rllib(
+        "train",
+        "file",
+        "tuned_examples/table1.yaml",
+        "--storage-path",
+        str(storage),
+        "--stop",
+        json.dumps(generate.TABLE1_TINY_STOP),
+        "--config",
+        json.dumps(generate.TABLE1_TINY_CONFIG),
+        cluster=ray_cluster,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    experiments = sorted(p.name for p in storage.iterdir() if p.is_dir() and p.name[0] != ".")
+    assert experiments == sorted(generate.table1_experiments())
+
+    shown = rllib("results", str(storage), "--out", str(out))
+    assert shown.returncode == 0, shown.stderr[-3000:]
+    with (out / "table1.csv").open() as stream:
+        rows = list(csv.DictReader(stream))
+    # Rows: the 8 games in the paper's order; one run (seed 0) in every cell.
+    assert [r["game"] for r in rows] == list(PAPER_GAMES)
+    assert [r["class"] for r in rows] == ["1"] * 4 + ["2"] * 4
+    for row in rows:
+        for slug in VARIANT_SLUGS:
+            assert row[f"total_reward_{slug}_n"] == "1", (row["game"], slug)
+            assert float(row[f"total_reward_{slug}_mean"]) >= 0.0  # ProcGen rewards are >= 0
+    markdown = (out / "table1.md").read_text().splitlines()
+    header = (
+        "| Class | Environment | "
+        + " | ".join(
+            [f"Total Reward: {v}" for v in VARIANT_LABELS]
+            + [f"Nav. Efficiency [×1e-2]: {v}" for v in VARIANT_LABELS]
+        )
+        + " |"
+    )
+    start = markdown.index(header)
+    body = markdown[start + 2 : start + 10]
+    assert [line.split(" | ")[1] for line in body] == [
+        "CoinRun",
+        "CaveFlyer",
+        "Climber",
+        "Jumper",
+        "Plunder",
+        "DodgeBall",
+        "FruitBot",
+        "StarPilot",
+    ]
+    assert body[0].startswith("| Class 1 |") and body[4].startswith("| Class 2 |")
+    assert all(line.count("|") == 9 for line in body)
+    assert sorted(p.name for p in out.glob("curves_*.png")) == sorted(
+        f"curves_{game}.png" for game in PAPER_GAMES
+    )
+
+
+@pytest.fixture(scope="module")
+def exported_kitchens(tmp_path_factory):
+    """The tiny navigation table's scenes in SAVN's offline format (frames only)."""
+    data = tmp_path_factory.mktemp("miniworld_offline")
+    done = rllib(
+        "navigation",
+        "export-miniworld",
+        "--out",
+        str(data),
+        "--no-features",
+        "--frame-width",
+        "32",
+        "--frame-height",
+        "32",
+        "--scenes",
+        *generate.NAVIGATION_TABLE_TINY_EXPORT,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return data
+
+
+def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
+    ray_cluster, exported_kitchens, tmp_path
+):
+    # The documented override, with the export where this test wrote it.
+    config = json.loads(
+        json.dumps(generate.NAVIGATION_TABLE_TINY_CONFIG).replace(
+            json.dumps(generate.NAVIGATION_TABLE_TINY_DATA), json.dumps(str(exported_kitchens))
+        )
+    )
+    storage, out = tmp_path / "navtable", tmp_path / "out"
+    done = rllib(
+        "train",
+        "file",
+        "tuned_examples/navigation_table.yaml",
+        "--storage-path",
+        str(storage),
+        "--stop",
+        json.dumps(generate.NAVIGATION_TABLE_TINY_STOP),
+        "--config",
+        json.dumps(config),
+        cluster=ray_cluster,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    names = sorted(generate.navigation_table_experiments())
+    assert sorted(p.name for p in storage.iterdir() if p.is_dir() and p.name[0] != ".") == names
+
+    selected = rllib(
+        "analyze",
+        "navigation-select",
+        *(str(storage / name) for name in names),
+        "--episodes",
+        "2",
+        "--num-envs",
+        "2",
+        "--out",
+        str(out),
+    )
+    assert selected.returncode == 0, selected.stderr[-3000:]
+    report = json.loads((out / "navigation_select.json").read_text())
+    assert [t["agent"] for t in report["trials"]] == ["A3C", "Dynamic A3C (Sparse DVE)"]
+    assert all(
+        t["test"]["split"] == "test" and t["test"]["episodes"] == 2 for t in report["trials"]
+    )
+    lines = (out / "navigation_select.md").read_text().splitlines()
+    start = lines.index("| Agent | Runs | SPL (%) | Success (%) | Total Reward |")
+    rows = lines[start + 2 : start + 4]
+    for row, trial in zip(rows, report["trials"], strict=True):
+        test = trial["test"]
+        assert row == (
+            f"| {trial['agent']} | 1 | {100 * test['spl']:.1f} | {100 * test['success']:.1f} "
+            f"| {test['total_reward']:.3f} |"
+        )
