@@ -133,3 +133,52 @@ def test_navigation_examples_carry_savns_a3c_setting(prefix):
         assert a3c["env_config"]["backend"] == "savn_offline" and "data_dir" in a3c["env_config"]
     else:
         assert a3c["env_config"]["backend"] == "miniworld"
+
+
+def _grid_points(config):
+    """Every concrete config of a config whose grid_search values sit at top level or one below."""
+    points = [{}]
+    for key, value in config.items():
+        if isinstance(value, dict) and "grid_search" in value:
+            points = [{**p, key: v} for p in points for v in value["grid_search"]]
+        elif isinstance(value, dict) and any(
+            isinstance(v, dict) and "grid_search" in v for v in value.values()
+        ):
+            inner = _grid_points(value)
+            points = [{**p, key: v} for p in points for v in inner]
+        else:
+            points = [{**p, key: value} for p in points]
+    return points
+
+
+def test_table1_yaml_is_every_game_variant_and_seed_at_the_per_game_files_settings():
+    cells = []
+    for spec in experiments.load(TUNED / "table1.yaml"):
+        for config in _grid_points(spec.config):
+            game = config["env_config"]["env_name"]
+            kind = variants.variant_of(config)
+            cells.append((game, kind, config["seed"]))
+            # The same run as the per-game file, but for the seed and the evaluation
+            # env_config (the split only; RLlib merges it over the training one).
+            single = _config(f"{game}_{kind}.yaml")
+            assert {k: v for k, v in config.items() if k not in ("seed", "evaluation_config")} == {
+                k: v for k, v in single.items() if k != "evaluation_config"
+            }, (game, kind)
+            assert config["evaluation_config"]["env_config"] == {"level_split": "test"}
+            assert spec.stop == {"num_env_steps_sampled_lifetime": variants.PAPER_TOTAL_ENV_STEPS}
+    expected = [
+        (g, k, s)
+        for g in variants.PAPER_GAMES
+        for k in variants.VARIANT_SLUGS
+        for s in generate.TABLE1_SEEDS
+    ]
+    assert sorted(cells) == sorted(expected) and len(cells) == len(set(cells)) == 96
+
+
+def test_navigation_table_yaml_is_every_method_and_seed_at_the_ai2thor_files_settings():
+    specs = experiments.load(TUNED / "navigation_table.yaml")
+    assert [s.name for s in specs] == ["navtable-a3c", "navtable-dve-a3c"]
+    for spec, method in zip(specs, ("a3c", "dve_a3c"), strict=True):
+        assert spec.config["seed"] == {"grid_search": list(generate.NAVIGATION_TABLE_SEEDS)}
+        single = _config(f"ai2thor_{method}.yaml")
+        assert {k: v for k, v in spec.config.items() if k != "seed"} == single
