@@ -38,6 +38,7 @@ import math
 import os
 import platform
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -178,6 +179,7 @@ def verdict(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str], condit
         return f"Not enough finished rounds for a comparison ({conditions})."
     a, b = rows[0], rows[1]
     name_a, name_b = labels.get(a["method"], a["method"]), labels.get(b["method"], b["method"])
+    steps = f"{a['env_steps']:,.0f} ({name_a}) and {b['env_steps']:,.0f} ({name_b})"
     parts = []
     for metric, title in (("success", "val success"), ("spl", "val SPL")):
         ma, mb = a[metric], b[metric]
@@ -199,7 +201,7 @@ def verdict(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str], condit
     null = all("no measurable difference" in p for p in parts)
     head = "Null result. " if null else ""
     return (
-        f"{head}After {a['env_steps']:,.0f} env steps per run ({conditions}): "
+        f"{head}After {steps} env steps per run, means over seeds ({conditions}): "
         + "; ".join(parts)
         + ". Three seeds per method make this a coarse comparison; it says nothing of "
         "the paper's AI2-THOR scale (millions of episodes)."
@@ -323,9 +325,13 @@ def train_chunk(
         if state["checkpoint"]:
             algo.restore_from_path(str(run_dir / state["checkpoint"]))
         steps = state["env_steps"]
-        while steps < target:
+        # At least one iteration: an IMPALA iteration lasts at least
+        # min_time_s_per_iteration (10 s) and may overshoot a small chunk.
+        while True:
             result = algo.train()
             steps += int(result["env_runners"].get("num_env_steps_sampled") or 0)
+            if steps >= target:
+                break
         name = f"checkpoint_{len(state['evals']) + 1:04d}"
         if (run_dir / name).exists():  # left by a kill before state.json named it
             shutil.rmtree(run_dir / name)
@@ -483,6 +489,9 @@ def main(argv: list[str] | None = None) -> int:
     import dve_rllib
     from dve_rllib.ray_local import start_local_head
 
+    # A kill (SIGTERM) ends the run through the finally below, which stops
+    # the Ray head; the chunk in progress is lost and redone on resume.
+    signal.signal(signal.SIGTERM, lambda number, frame: sys.exit(128 + number))
     head = start_local_head(num_cpus=2)
     ray.init(address=head.address, log_to_driver=False)
     dve_rllib.register()

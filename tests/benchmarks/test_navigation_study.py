@@ -97,7 +97,9 @@ def test_the_verdict_names_a_winner_only_where_the_seed_ranges_separate():
         "spl": point(0.12, 0.08, 0.16, 0.04),
     }
     text = study.verdict([a, b], labels, "2 scenes")
-    assert text.startswith("After 5,000 env steps per run (2 scenes): ")
+    assert text.startswith(
+        "After 5,000 (A3C) and 5,000 (Dynamic A3C) env steps per run, means over seeds (2 scenes): "
+    )
     assert "val success 60.0% for Dynamic A3C against 20.0% for A3C: Dynamic A3C ahead" in text
     assert "val SPL 12.0% for Dynamic A3C against 10.0% for A3C: no measurable difference" in text
     same = {**b, "success": point(0.25, 0.2, 0.3, 0.05), "spl": a["spl"]}
