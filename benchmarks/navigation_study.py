@@ -276,16 +276,24 @@ def savn_name(scene: str) -> str:
     return task.scene_name(*parse_scene_name(scene))
 
 
-def run_config(method: str, seed: int, data_dir: Path) -> dict[str, Any]:
-    """The experiment config of one run: miniworld_nav_short's settings on the offline export."""
-    from dve_rllib.tuned_examples.generate import NAVIGATION_VARIANTS, navigation_short
+def run_config(method: str, seed: int, data_dir: Path) -> tuple[str, dict[str, Any]]:
+    """(algorithm, experiment config) of one run: the method's paper config at a 2-CPU scale.
 
-    _, options = NAVIGATION_VARIANTS[method]
+    The method's own keys (critic, algorithm, SAVN's adaptation) come from its
+    paper-scale tuned example; the scale (1 env runner x 4 envs, 30-step
+    fragments, 120-step batches, lr 1e-3, the small CNN-LSTM) from
+    miniworld_nav_short.yaml, the same for every method.
+    """
+    from dve_rllib.tuned_examples.generate import navigation_short, navigation_variant
+
+    [paper] = navigation_variant("miniworld", method)[2].values()
     [short] = navigation_short()[1].values()
-    config = {
-        k: v
-        for k, v in short["config"].items()
-        if not k.startswith("evaluation") and not k.startswith("dve_")
+    config = {k: v for k, v in paper["config"].items() if not k.startswith("evaluation")}
+    for key in SCALE_KEYS:
+        config[key] = short["config"][key]
+    # The sequence length stays the method's (SAVN's holds a whole episode).
+    config["model_config"] = paper["config"]["model_config"] | {
+        k: v for k, v in short["config"]["model_config"].items() if k != "max_seq_len"
     }
     offline = {
         "backend": "savn_offline",
@@ -301,7 +309,18 @@ def run_config(method: str, seed: int, data_dir: Path) -> dict[str, Any]:
         "scenes": [savn_name(s) for s in TRAIN_SCENES],
     }
     config["seed"] = seed
-    return config | options
+    return paper["run"], config
+
+
+#: The keys that set a run's scale, taken from miniworld_nav_short.yaml for every method.
+SCALE_KEYS = (
+    "num_learners",
+    "num_env_runners",
+    "num_envs_per_env_runner",
+    "rollout_fragment_length",
+    "train_batch_size_per_learner",
+    "lr",
+)
 
 
 def val_env_config() -> dict[str, Any]:
@@ -312,12 +331,12 @@ def train_chunk(
     state: dict[str, Any], data_dir: Path, run_dir: Path, target: int, eval_episodes: int
 ) -> None:
     """Trains one run to ``target`` env steps from its checkpoint, saves, evaluates on val."""
-    from dve_rllib import DVEIMPALA
     from dve_rllib.analysis.navigation_eval import evaluate_navigation
-    from dve_rllib.experiments.build import build_algorithm_config
+    from dve_rllib.experiments.build import build_algorithm_config, resolve_algorithm
 
+    algorithm, settings = run_config(state["method"], state["seed"], data_dir)
     config = build_algorithm_config(
-        DVEIMPALA, "navigation", run_config(state["method"], state["seed"], data_dir)
+        resolve_algorithm(algorithm, "navigation_study"), "navigation", settings
     )
     start = time.perf_counter()
     algo = config.build_algo()

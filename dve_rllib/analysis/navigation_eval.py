@@ -560,6 +560,12 @@ _TABLE_METRICS = (
 )
 
 
+def pooled_name(trial: Mapping[str, Any]) -> str:
+    """The row a trial's test result is pooled into: its paper method where it has one
+    (``method``), else its agent label without the trial name (``agent``), else its label."""
+    return trial.get("method") or trial.get("agent") or trial["label"]
+
+
 def agent_rows(report: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The paper's rows: per agent (its runs pooled, e.g. the seeds), mean and sample std.
 
@@ -570,7 +576,7 @@ def agent_rows(report: Mapping[str, Any]) -> list[dict[str, Any]]:
     """
     by_agent: dict[str, list[Mapping[str, Any]]] = {}
     for trial in report["trials"]:
-        by_agent.setdefault(trial.get("agent", trial["label"]), []).append(trial["test"])
+        by_agent.setdefault(pooled_name(trial), []).append(trial["test"])
     rows = []
     for agent, tests in by_agent.items():
         row: dict[str, Any] = {"agent": agent, "runs": len(tests)}

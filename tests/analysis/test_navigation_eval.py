@@ -22,6 +22,7 @@ from dve_rllib.analysis.navigation_eval import (
     is_navigation_checkpoint,
     navigation_env_config,
     navigation_report,
+    pooled_name,
     play_navigation_episodes,
     selection_markdown,
 )
@@ -280,3 +281,12 @@ def test_the_papers_rows_pool_each_agents_seeds_as_mean_and_sample_std():
     # Without "agent" (reports written before it existed) each label is its own agent.
     old = {"seed": 0, "explore": True, "trials": [synthetic_trial("A3C", 0.1, 0.3, 1.0)]}
     assert [r["agent"] for r in agent_rows(old)] == ["A3C"]
+
+
+def test_a_trials_paper_method_names_its_pooled_row_before_its_agent_label():
+    trial = synthetic_trial("Dynamic A3C (Sparse DVE) [t0]", 0.1, 0.2, 1.0)
+    assert pooled_name(trial) == "Dynamic A3C (Sparse DVE) [t0]"
+    trial["agent"] = "Dynamic A3C (Sparse DVE)"
+    assert pooled_name(trial) == "Dynamic A3C (Sparse DVE)"
+    trial["method"] = "Dynamic A3C"
+    assert pooled_name(trial) == "Dynamic A3C"

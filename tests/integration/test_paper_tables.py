@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from dve_rllib.analysis.navigation_eval import pooled_name
 from dve_rllib.tuned_examples import generate
 from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANT_SLUGS
 
@@ -164,6 +165,6 @@ def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
     for row, trial in zip(rows, report["trials"], strict=True):
         test = trial["test"]
         assert row == (
-            f"| {trial['agent']} | 1 | {100 * test['spl']:.1f} | {100 * test['success']:.1f} "
+            f"| {pooled_name(trial)} | 1 | {100 * test['spl']:.1f} | {100 * test['success']:.1f} "
             f"| {test['total_reward']:.3f} |"
         )
