@@ -22,8 +22,8 @@ from dve_rllib.analysis.navigation_eval import (
     is_navigation_checkpoint,
     navigation_env_config,
     navigation_report,
-    pooled_name,
     play_navigation_episodes,
+    pooled_name,
     selection_markdown,
 )
 from dve_rllib.envs.navigation.metrics import episode_metrics
