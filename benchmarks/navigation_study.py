@@ -508,13 +508,14 @@ def main(argv: list[str] | None = None) -> int:
     import dve_rllib
     from dve_rllib.ray_local import start_local_head
 
-    # A kill (SIGTERM) ends the run through the finally below, which stops
-    # the Ray head; the chunk in progress is lost and redone on resume.
-    signal.signal(signal.SIGTERM, lambda number, frame: sys.exit(128 + number))
     head = start_local_head(num_cpus=2)
-    ray.init(address=head.address, log_to_driver=False)
-    dve_rllib.register()
     try:
+        ray.init(address=head.address, log_to_driver=False)
+        # A kill (SIGTERM) ends the run through the finally below, which stops
+        # the Ray head; the chunk in progress is lost and redone on resume. Set
+        # after ray.init, whose core worker installs a SIGTERM handler that aborts.
+        signal.signal(signal.SIGTERM, lambda number, frame: sys.exit(128 + number))
+        dve_rllib.register()
         while True:
             index, opens_round = next_run(states)
             if opens_round and not round_fits(states, budget_s):
