@@ -590,6 +590,287 @@ def _jsonable(value):
     return repr(value)
 
 
+# --- navigation (DVEIMPALA on NavigationEnv) ------------------------------------------
+
+#: The navigation bound's two input paths and their settings: the module and the
+#: batch shapes of the 2-CPU navigation runs (benchmarks/navigation.py trains the
+#: same). ``savn_offline``: SAVN's model (LSTM 512, sequences of 50 as the
+#: paper's 50 steps per update) on ResNet-sized features; ``miniworld``: the
+#: short MiniWorld example's (tuned_examples/miniworld_nav_short.yaml) frames
+#: and small model. Both: 4 envs in one env runner, the train batch two
+#: fragments (IMPALA: one update of the whole batch).
+NAVIGATION_PATHS: dict[str, dict[str, Any]] = {
+    "savn_offline": {
+        "visual": {"shape": (512, 7, 7), "dtype": "float32"},
+        "model_config": {"lstm_cell_size": 512, "max_seq_len": 50},
+        "envs": 4,
+        "steps": 50,
+        "train_batch": 400,
+    },
+    "miniworld": {
+        "visual": {"shape": (32, 32, 3), "dtype": "uint8"},
+        "model_config": {
+            "cnn_channels": [16, 32],
+            "lstm_cell_size": 128,
+            "max_seq_len": 30,
+            "nav_dropout": 0.0,
+        },
+        "envs": 4,
+        "steps": 30,
+        "train_batch": 120,
+    },
+}
+NAV_NUM_ACTIONS = 6
+NAV_GLOVE_DIM = 300
+# IMPALA's loss coefficients and optimizer as the navigation examples set them.
+NAV_LR = 1e-3
+NAV_GRAD_CLIP = 40.0
+
+
+def navigation_setting(path: str, **overrides: Any) -> dict[str, Any]:
+    """The path's setting with overrides (None = keep); raises SettingError on a bad one."""
+    if path not in NAVIGATION_PATHS:
+        raise SettingError("--navigation", f"{path!r}; allowed: {list(NAVIGATION_PATHS)}")
+    base = NAVIGATION_PATHS[path]
+    setting = {
+        "path": path,
+        "visual": dict(base["visual"]),
+        "model_config": {**base["model_config"], **(overrides.pop("model_config", None) or {})},
+        "envs": base["envs"],
+        "steps": base["steps"],
+        "train_batch": base["train_batch"],
+        "threads": 2,
+        "repeats": 3,
+    }
+    for key, value in overrides.items():
+        if value is not None:
+            setting[key] = value
+    flags = {
+        "envs": "--envs",
+        "steps": "--steps",
+        "train_batch": "--train-batch",
+        "threads": "--threads",
+        "repeats": "--repeats",
+    }
+    for key, flag in flags.items():
+        value = setting[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SettingError(flag, f"{value!r} is not a positive integer")
+    seq_len = int(setting["model_config"]["max_seq_len"])
+    if setting["train_batch"] % seq_len:
+        raise SettingError(
+            "--train-batch",
+            f"{setting['train_batch']} is not a multiple of max_seq_len {seq_len} "
+            "(the learner's batch is whole sequences)",
+        )
+    try:
+        module = _build_navigation_module(setting)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise SettingError("--model-config", f"{json.dumps(setting['model_config'])}: {exc}") from exc
+    setting["model_config_resolved"] = _jsonable(dict(module.model_config))
+    setting["num_parameters"] = sum(p.numel() for p in module.parameters())
+    return setting
+
+
+def _navigation_spaces(visual: dict[str, Any]):
+    import gymnasium as gym
+    import numpy as np
+
+    if visual["dtype"] == "uint8":
+        visual_space = gym.spaces.Box(0, 255, tuple(visual["shape"]), np.uint8)
+    else:
+        visual_space = gym.spaces.Box(-np.inf, np.inf, tuple(visual["shape"]), np.float32)
+    obs = gym.spaces.Dict(
+        {
+            "visual": visual_space,
+            "target": gym.spaces.Box(-np.inf, np.inf, (NAV_GLOVE_DIM,), np.float32),
+            "previous_action": gym.spaces.Box(0.0, 1.0, (NAV_NUM_ACTIONS + 1,), np.float32),
+        }
+    )
+    return obs, gym.spaces.Discrete(NAV_NUM_ACTIONS)
+
+
+def _build_navigation_module(setting: dict[str, Any], inference_only: bool = False):
+    from dve_rllib.models.rl_module import ActorCriticRLModule
+
+    obs_space, action_space = _navigation_spaces(setting["visual"])
+    return ActorCriticRLModule(
+        observation_space=obs_space,
+        action_space=action_space,
+        model_config=dict(setting["model_config"]),
+        inference_only=inference_only,
+    )
+
+
+def measure_navigation_bound(
+    path: str = "savn_offline",
+    *,
+    seed: int = 0,
+    log: Callable[[str], None] | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Times DVEIMPALA's navigation work in plain torch; returns the report dict.
+
+    ``path`` is a key of :data:`NAVIGATION_PATHS`; ``overrides`` (envs, steps,
+    train_batch, threads, repeats, model_config: merged into the path's) change
+    its setting. Phases, each the median over ``repeats`` after a warm-up call:
+
+    - ``rollout_s``: ``steps`` sequential steps of ``forward_exploration`` of
+      the env runners' module (inference_only) on ``envs`` observations
+      [E, 1, ...], the recurrent state (h, c, prev_probs) carried, plus an action
+      sample per step; per env step = rollout_s / (envs x steps);
+    - ``learner_s``: one update of the whole train batch as [train_batch /
+      max_seq_len, max_seq_len] sequences: ``_forward_train``, an actor-critic
+      loss (policy gradient with given advantages, value MSE from
+      ``compute_values(embeddings=...)``, entropy 0.01; no V-trace arithmetic,
+      no L_CC), backward, gradient clipping at 40, Adam; per env step =
+      learner_s / train_batch.
+
+    ``bound_env_steps_per_s`` = 1 / (rollout per step + learner per step): the
+    model's compute only, on one thread pool, with no env stepping (see
+    ``benchmarks/navigation.py`` for the env-alone rates and the training).
+    """
+    import torch
+
+    log = log or (lambda message: None)
+    setting = navigation_setting(path, **overrides)
+    previous_threads = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torch.set_num_threads(setting["threads"])
+        try:
+            return _measure_navigation(setting, log)
+        finally:
+            torch.set_num_threads(previous_threads)
+
+
+def _navigation_obs(visual: dict[str, Any], lead: tuple[int, ...]):
+    import torch
+
+    shape = (*lead, *visual["shape"])
+    if visual["dtype"] == "uint8":
+        frames = torch.randint(0, 256, shape, dtype=torch.uint8)
+    else:
+        frames = torch.randn(shape).clamp(min=0)  # ResNet features are post-ReLU
+    previous = torch.zeros((*lead, NAV_NUM_ACTIONS + 1))
+    previous[..., 0] = 1.0
+    return {"visual": frames, "target": torch.randn((*lead, NAV_GLOVE_DIM)), "previous_action": previous}
+
+
+def _measure_navigation(setting: dict[str, Any], log) -> dict[str, Any]:
+    import torch
+    from ray.rllib.core.columns import Columns
+
+    envs, steps = setting["envs"], setting["steps"]
+    seq_len = int(setting["model_config"]["max_seq_len"])
+    rows = setting["train_batch"] // seq_len
+    runner_module = _build_navigation_module(setting, inference_only=True)
+    learner_module = _build_navigation_module(setting)
+
+    def initial_state(n: int) -> dict[str, torch.Tensor]:
+        return {
+            k: torch.as_tensor(v).expand(n, *v.shape).contiguous()
+            for k, v in learner_module.get_initial_state().items()
+        }
+
+    # A fresh [E, 1, ...] observation per step, as the env runner's connectors build them.
+    step_obs = [_navigation_obs(setting["visual"], (envs, 1)) for _ in range(steps)]
+
+    def rollout(num_steps: int = steps) -> None:
+        runner_module.eval()
+        state = initial_state(envs)
+        with torch.no_grad():
+            for obs in step_obs[:num_steps]:
+                out = runner_module.forward_exploration({Columns.OBS: obs, Columns.STATE_IN: state})
+                logits = out[Columns.ACTION_DIST_INPUTS].reshape(envs, -1)
+                torch.multinomial(torch.softmax(logits, dim=-1), 1)
+                state = out[Columns.STATE_OUT]
+
+    batch = {
+        Columns.OBS: _navigation_obs(setting["visual"], (rows, seq_len)),
+        Columns.STATE_IN: initial_state(rows),
+        Columns.SEQ_LENS: torch.full((rows,), seq_len, dtype=torch.int32),
+        Columns.ACTIONS: torch.randint(0, NAV_NUM_ACTIONS, (rows, seq_len)),
+        Columns.ADVANTAGES: torch.randn(rows, seq_len),
+        Columns.VALUE_TARGETS: torch.randn(rows, seq_len),
+    }
+    optimizer = torch.optim.Adam(learner_module.parameters(), lr=NAV_LR)
+
+    def update() -> None:
+        learner_module.train()
+        fwd = learner_module._forward_train(batch)
+        logp_all = torch.log_softmax(fwd[Columns.ACTION_DIST_INPUTS], dim=-1)
+        logp = logp_all.gather(-1, batch[Columns.ACTIONS].unsqueeze(-1)).squeeze(-1)
+        values = learner_module.compute_values(batch, embeddings=fwd[Columns.EMBEDDINGS])
+        entropy = -(logp_all.exp() * logp_all).sum(-1)
+        loss = (
+            -(logp * batch[Columns.ADVANTAGES]).mean()
+            + 0.5 * (values - batch[Columns.VALUE_TARGETS]).square().mean()
+            - 0.01 * entropy.mean()
+        )
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(learner_module.parameters(), NAV_GRAD_CLIP)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+
+    log("warm-up ...")
+    rollout(num_steps=2)
+    update()
+    _CPU_SAMPLES.clear()
+    load_before = _loadavg()
+    samples: dict[str, list[float]] = {"rollout_s": [], "learner_s": []}
+    for r in range(setting["repeats"]):
+        log(f"repeat {r + 1}/{setting['repeats']} ...")
+        samples["rollout_s"].append(_timed(rollout))
+        samples["learner_s"].append(_timed(update))
+    wall_total = sum(w for w, _ in _CPU_SAMPLES)
+    cpu_total = sum(c for _, c in _CPU_SAMPLES)
+    phases = {k: statistics.median(v) for k, v in samples.items()}
+    rollout_per_step = phases["rollout_s"] / (envs * steps)
+    learner_per_step = phases["learner_s"] / setting["train_batch"]
+    public = {k: v for k, v in setting.items() if k != "model_config_resolved"}
+    return {
+        "navigation": setting["path"],
+        "setting": {
+            **public,
+            "visual": {**setting["visual"], "shape": list(setting["visual"]["shape"])},
+            "seq_len": seq_len,
+            "rows": rows,
+            "model_config_resolved": setting["model_config_resolved"],
+            "data": "random observations, actions, advantages and targets (no env stepped)",
+        },
+        "phases_median_s": phases,
+        "phase_samples_s": samples,
+        "rollout_per_env_step_s": rollout_per_step,
+        "learner_per_env_step_s": learner_per_step,
+        "bound_env_steps_per_s": 1.0 / (rollout_per_step + learner_per_step),
+        "contention": {
+            "cpu_per_wall": cpu_total / wall_total if wall_total > 0 else None,
+            "loadavg_1min_before": load_before,
+            "loadavg_1min_after": _loadavg(),
+        },
+    }
+
+
+def format_navigation_table(report: dict[str, Any]) -> str:
+    s = report["setting"]
+    lines = [
+        f"navigation roofline ({report['navigation']}): visual {tuple(s['visual']['shape'])} "
+        f"{s['visual']['dtype']}, LSTM {s['model_config_resolved']['lstm_cell_size']}, "
+        f"{s['num_parameters']:,} parameters; rollout {s['envs']} envs x {s['steps']} steps, "
+        f"learner {s['rows']} sequences x {s['seq_len']} steps, {s['threads']} threads",
+        "",
+        f"{'phase':<28}{'median s':>10}{'ms / env step':>16}",
+        f"{'rollout':<28}{report['phases_median_s']['rollout_s']:>10.3f}"
+        f"{1e3 * report['rollout_per_env_step_s']:>16.2f}",
+        f"{'learner update':<28}{report['phases_median_s']['learner_s']:>10.3f}"
+        f"{1e3 * report['learner_per_env_step_s']:>16.2f}",
+        "",
+        f"{'bound (env steps/s)':<28}{report['bound_env_steps_per_s']:>10.1f}",
+    ]
+    return "\n".join(lines)
+
+
 # --- report -------------------------------------------------------------------------
 
 
