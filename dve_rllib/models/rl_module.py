@@ -412,17 +412,22 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         pre = flat_pre.reshape(batch_size, seq_len, *flat_pre.shape[1:])
 
         state_in = batch[Columns.STATE_IN]
-        h, c = state_in["h"].unsqueeze(0), state_in["c"].unsqueeze(0)
+        h, c = state_in["h"], state_in["c"]
         probs = state_in["prev_probs"]
+        lstm = self._lstm
+        weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
         features, latents = [], []
         for t in range(seq_len):
             step_features = self._encoder.action_part(pre[:, t], probs)
-            step_latent, (h, c) = self._lstm(step_features.unsqueeze(1), (h, c))
-            step_latent = step_latent.squeeze(1)
-            probs = torch.softmax(self._pi(step_latent), dim=-1)
+            # The LSTM's own weights through the plain cell, not nn.LSTM on a
+            # 1-step sequence: with gradients, nn.LSTM's oneDNN path costs 4x
+            # the cell's forward + backward here (measured: 91 vs 22 ms per
+            # step at batch 4, 3136 -> 512, 2 threads); same numbers.
+            h, c = torch.lstm_cell(step_features, (h, c), *weights)
+            probs = torch.softmax(self._pi(h), dim=-1)
             features.append(step_features)
-            latents.append(step_latent)
-        state_out = {"h": h.squeeze(0), "c": c.squeeze(0), "prev_probs": probs}
+            latents.append(h)
+        state_out = {"h": h, "c": c, "prev_probs": probs}
         return torch.stack(features, 1), torch.stack(latents, 1), state_out
 
     @staticmethod

@@ -150,6 +150,34 @@ def test_prev_probs_feed_the_next_step_and_carry_across_sequences():
     assert not torch.allclose(other, logits)
 
 
+def test_lstm_cell_steps_equal_the_module_lstm_in_values_and_gradients():
+    # The encoder steps the LSTM's weights through torch.lstm_cell (faster with
+    # gradients); SAVN's step through the nn.LSTM module itself must agree.
+    module = make_module(nav_dropout=0.0)
+    batch = make_batch(module, 3, 4, seed=3)
+    params = [module._lstm.weight_ih_l0, module._lstm.bias_hh_l0, module._encoder.conv1.weight]
+    latent = module.forward_train(batch)[Columns.EMBEDDINGS]["latent"]
+    grads = torch.autograd.grad(latent.square().sum(), params)
+
+    obs, state = batch[Columns.OBS], batch[Columns.STATE_IN]
+    flat = {k: obs[k].reshape(12, *obs[k].shape[2:]) for k in ("visual", "target")}
+    pre = module._encoder.observation_part(flat)
+    pre = pre.reshape(3, 4, *pre.shape[1:])
+    h, c, probs = state["h"].unsqueeze(0), state["c"].unsqueeze(0), state["prev_probs"]
+    steps = []
+    for t in range(4):
+        x = module._encoder.action_part(pre[:, t], probs)
+        y, (h, c) = module._lstm(x.unsqueeze(1), (h, c))
+        probs = torch.softmax(module._pi(y[:, 0]), -1)
+        steps.append(y[:, 0])
+    reference = torch.stack(steps, 1)
+    torch.testing.assert_close(latent, reference)
+    ref_grads = torch.autograd.grad(reference.square().sum(), params)
+    for got, want in zip(grads, ref_grads):
+        assert got.abs().sum() > 0
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.parametrize("obs_space", [FEATURES, FRAMES], ids=["features", "frames"])
 def test_split_embedding_equals_savn_concatenation(obs_space):
     encoder = NavigationEncoder(obs_space, num_actions=6, frame_channels=(4, 8, 8)).eval()
