@@ -599,10 +599,12 @@ def _jsonable(value):
 #: short MiniWorld example's (tuned_examples/miniworld_nav_short.yaml) frames
 #: and small model. Both: 4 envs in one env runner, the train batch two
 #: fragments (IMPALA: one update of the whole batch).
+#: The critic both paths train with (benchmarks/navigation.py's): DVE, N_b 3.
+NAV_DVE = {"dve_value_head": "dve", "dve_num_heads": 3}
 NAVIGATION_PATHS: dict[str, dict[str, Any]] = {
     "savn_offline": {
         "visual": {"shape": (512, 7, 7), "dtype": "float32"},
-        "model_config": {"lstm_cell_size": 512, "max_seq_len": 50},
+        "model_config": {"lstm_cell_size": 512, "max_seq_len": 50, **NAV_DVE},
         "envs": 4,
         "steps": 50,
         "train_batch": 400,
@@ -614,6 +616,7 @@ NAVIGATION_PATHS: dict[str, dict[str, Any]] = {
             "lstm_cell_size": 128,
             "max_seq_len": 30,
             "nav_dropout": 0.0,
+            **NAV_DVE,
         },
         "envs": 4,
         "steps": 30,
@@ -871,6 +874,261 @@ def format_navigation_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+# The scenes both paths run on: MiniWorld's kitchens 1 and 2 at 32x32 (the short
+# example's), rendered per step, or exported once in SAVN's offline format.
+NAV_MINIWORLD_SCENES = ["miniworld_kitchen_1", "miniworld_kitchen_2"]
+NAV_SAVN_SCENES = ["FloorPlan1_physics", "FloorPlan2_physics"]  # SAVN's names of the same
+NAV_FRAME = {"frame_width": 32, "frame_height": 32}
+
+
+def navigation_env_config(path: str, data_dir: str | None = None) -> dict[str, Any]:
+    """NavigationEnv's config of a path (``data_dir``: the savn_offline export)."""
+    task = {"room_types": ["kitchen"], "targets": ["Fridge"]}
+    if path == "miniworld":
+        return {"backend": "miniworld", **NAV_FRAME, "scenes": list(NAV_MINIWORLD_SCENES), **task}
+    return {"backend": "savn_offline", "data_dir": data_dir, "scenes": list(NAV_SAVN_SCENES), **task}
+
+
+def measure_navigation_env(env_config: dict[str, Any], steps: int, repeats: int, seed: int = 0):
+    """The env alone: median s per step of random actions (resets included) after a warm-up."""
+    from dve_rllib.envs.navigation.env import NavigationEnv, clear_backend_cache
+
+    clear_backend_cache()
+    env = NavigationEnv(env_config)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+
+    try:
+        run(min(steps, 50))  # builds the scenes, fills the caches
+        samples = [_timed(run, steps) / steps for _ in range(repeats)]
+    finally:
+        env.close()
+    return statistics.median(samples), samples
+
+
+def navigation_training_config(setting: dict[str, Any], env_config: dict[str, Any], min_time_s: float):
+    """DVEIMPALA as the navigation examples train it, on the bound's module and batch shapes."""
+    from dve_rllib import DVEIMPALAConfig
+
+    mc = {k: v for k, v in setting["model_config"].items() if not k.startswith("dve_")}
+    dve = {k: v for k, v in setting["model_config"].items() if k.startswith("dve_")}
+    return (
+        DVEIMPALAConfig()
+        .environment("navigation", env_config=env_config)
+        .env_runners(
+            num_env_runners=1,
+            num_envs_per_env_runner=setting["envs"],
+            rollout_fragment_length=setting["steps"],
+        )
+        .learners(num_learners=0)
+        .training(
+            train_batch_size_per_learner=setting["train_batch"],
+            lr=NAV_LR,
+            grad_clip=NAV_GRAD_CLIP,
+            entropy_coeff=0.01,
+            vf_loss_coeff=0.5,
+        )
+        .rl_module(model_config=mc)
+        .dve(**dve, dve_cc_schedule="always")
+        .reporting(min_time_s_per_iteration=min_time_s)
+        .debugging(seed=0)
+    )
+
+
+def run_navigation(
+    paths: Sequence[str],
+    *,
+    train: bool = True,
+    rounds: int = 3,
+    iterations: int = 3,
+    warmup: int = 2,
+    env_steps: int = 500,
+    min_time_s: float = 4.0,
+    log: Callable[[str], None] | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """The navigation bound of each path, next to DVEIMPALA's training on it, interleaved.
+
+    Per path, in one process: the env alone (``measure_navigation_env``), then
+    ``rounds`` rounds of [one plain-torch bound measurement
+    (``measure_navigation_bound``, ``repeats`` 1) and ``iterations`` training
+    iterations of that path's algorithm] for each path in turn, after
+    ``warmup`` training iterations each. Every round's first iteration is
+    dropped (it still holds the other algorithm's last in-flight sample).
+    Figures: medians over rounds. ``bound`` = 1 / (model s + env s per env
+    step): one machine does the env, the rollout and the learner; with two
+    cores they overlap at best, so ``min(env, model)`` is reported too.
+    """
+    log = log or (lambda message: None)
+    settings = {path: navigation_setting(path, **dict(overrides, repeats=1)) for path in paths}
+    report: dict[str, Any] = {"paths": {}}
+    with tempfile.TemporaryDirectory(prefix="dve_nav_roofline_") as data_dir:
+        if "savn_offline" in paths:
+            from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
+
+            log("exporting the MiniWorld scenes in SAVN's offline format ...")
+            export_savn_offline({"backend": "miniworld", **NAV_FRAME}, NAV_MINIWORLD_SCENES, data_dir)
+        env_configs = {path: navigation_env_config(path, data_dir) for path in paths}
+        for path in paths:
+            log(f"[{path}] env alone ...")
+            env_s, env_samples = measure_navigation_env(env_configs[path], env_steps, 3)
+            report["paths"][path] = {
+                "env_s_per_step": env_s,
+                "env_samples_s": env_samples,
+                "bounds": [],
+                "training": [],
+            }
+        if train:
+            _train_navigation_rounds(paths, settings, env_configs, report, rounds, iterations,
+                                     warmup, min_time_s, log)
+        else:
+            for r in range(rounds):
+                for path in paths:
+                    log(f"[{path}] round {r + 1}/{rounds}: bound ...")
+                    report["paths"][path]["bounds"].append(
+                        measure_navigation_bound(path, **dict(overrides, repeats=1))
+                    )
+    for path, entry in report["paths"].items():
+        _summarise_navigation(entry, settings[path])
+    return report
+
+
+def _train_navigation_rounds(paths, settings, env_configs, report, rounds, iterations, warmup,
+                             min_time_s, log) -> None:
+    import ray
+
+    import dve_rllib
+    from dve_rllib.ray_local import start_local_head
+
+    head = start_local_head(num_cpus=2 * len(paths))
+    algos: dict[str, Any] = {}
+    try:
+        ray.init(address=head.address, log_to_driver=False)
+        dve_rllib.register()
+        lifetime = dict.fromkeys(paths, 0)
+
+        def train_once(path: str) -> tuple[float, dict]:
+            start = time.perf_counter()
+            result = algos[path].train()
+            elapsed = time.perf_counter() - start
+            now = result["env_runners"].get("num_env_steps_sampled_lifetime") or lifetime[path]
+            rate, lifetime[path] = (now - lifetime[path]) / elapsed, now
+            return rate, result
+
+        for path in paths:
+            log(f"[{path}] building DVEIMPALA ...")
+            algos[path] = navigation_training_config(
+                settings[path], env_configs[path], min_time_s
+            ).build_algo()
+            for i in range(warmup):
+                rate, _ = train_once(path)
+                log(f"[{path}] warm-up iteration {i + 1}/{warmup}: {rate:.1f} env steps/s")
+        from benchmarks.throughput import inner_phases
+
+        for r in range(rounds):
+            for path in paths:
+                entry = report["paths"][path]
+                log(f"[{path}] round {r + 1}/{rounds}: bound ...")
+                entry["bounds"].append(measure_navigation_bound(path, **_overrides_of(settings[path])))
+                rates, phases = [], []
+                for i in range(iterations):
+                    rate, result = train_once(path)
+                    if i > 0 or iterations == 1:
+                        rates.append(rate)
+                        phases.append(inner_phases(result, settings[path]["steps"]))
+                log(f"[{path}] round {r + 1}/{rounds}: training {statistics.median(rates):.1f} env steps/s")
+                entry["training"].append(
+                    {"env_steps_per_s": statistics.median(rates), "iterations": rates, "phases": phases}
+                )
+    finally:
+        for algo in algos.values():
+            algo.stop()
+        ray.shutdown()
+        head.stop()
+
+
+def _overrides_of(setting: dict[str, Any]) -> dict[str, Any]:
+    keys = ("envs", "steps", "train_batch", "threads")
+    return {**{k: setting[k] for k in keys}, "repeats": 1, "model_config": setting["model_config"]}
+
+
+def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> None:
+    bounds = entry["bounds"]
+    rollout = statistics.median(b["rollout_per_env_step_s"] for b in bounds)
+    learner = statistics.median(b["learner_per_env_step_s"] for b in bounds)
+    model = 1.0 / (rollout + learner)
+    env = 1.0 / entry["env_s_per_step"]
+    entry.update(
+        setting={k: v for k, v in bounds[0]["setting"].items()},
+        rollout_ms_per_step=1e3 * rollout,
+        learner_ms_per_step=1e3 * learner,
+        env_ms_per_step=1e3 * entry["env_s_per_step"],
+        model_bound=model,
+        model_bound_per_round=[b["bound_env_steps_per_s"] for b in bounds],
+        env_alone=env,
+        bound=1.0 / (rollout + learner + entry["env_s_per_step"]),
+        min_env_model=min(env, model),
+    )
+    runs = entry["training"]
+    if runs:
+        training = statistics.median(t["env_steps_per_s"] for t in runs)
+        entry["training_env_steps_per_s"] = training
+        entry["fraction_of_bound"] = training / entry["bound"]
+        entry["fraction_of_min_env_model"] = training / entry["min_env_model"]
+        # Same-round fraction: each round's training over that round's bound.
+        per_round = [
+            t["env_steps_per_s"] / (1.0 / (b["rollout_per_env_step_s"] + b["learner_per_env_step_s"]
+                                           + entry["env_s_per_step"]))
+            for t, b in zip(runs, bounds)
+        ]
+        entry["fraction_per_round"] = per_round
+        phases = [p for t in runs for p in t["phases"]]
+        entry["training_phases_median_s"] = {
+            key: statistics.median(values)
+            for key in (phases[0] if phases else {})
+            if (values := [p[key] for p in phases if p.get(key) is not None])
+        }
+
+
+#: Columns of the navigation summary table (tests/benchmarks check them).
+NAVIGATION_COLUMNS = (
+    "path", "rollout ms", "learner ms", "env ms", "model bound", "env alone", "bound",
+    "training", "of bound", "of min(env, model)",
+)
+
+
+def format_navigation_summary(report: dict[str, Any]) -> str:
+    widths = (14, 11, 11, 8, 13, 11, 8, 10, 10, 20)
+    header = "".join(f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(NAVIGATION_COLUMNS, widths)))
+    lines = [
+        "navigation roofline: ms per env step (medians), env steps/s; bound = 1 / (rollout + "
+        "learner + env), training = DVEIMPALA on the same path and shapes",
+        header,
+    ]
+    for path, e in report["paths"].items():
+        training = e.get("training_env_steps_per_s")
+        cells = [
+            path,
+            f"{e['rollout_ms_per_step']:.2f}",
+            f"{e['learner_ms_per_step']:.2f}",
+            f"{e['env_ms_per_step']:.2f}",
+            f"{e['model_bound']:.1f}",
+            f"{e['env_alone']:.1f}",
+            f"{e['bound']:.1f}",
+            "-" if training is None else f"{training:.1f}",
+            "-" if training is None else f"{100 * e['fraction_of_bound']:.0f}%",
+            "-" if training is None else f"{100 * e['fraction_of_min_env_model']:.0f}%",
+        ]
+        lines.append("".join(f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(cells, widths))))
+    return "\n".join(lines)
+
+
 # --- report -------------------------------------------------------------------------
 
 
@@ -1044,8 +1302,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(or any other value the module's COMPUTE_DTYPES allows, e.g. auto)",
     )
     parser.add_argument("--threads", type=_positive_int, default=2, help="torch.set_num_threads")
-    parser.add_argument("--envs", type=_positive_int, default=32)
-    parser.add_argument("--steps", type=_positive_int, default=64)
+    parser.add_argument("--envs", type=_positive_int, default=None, help="default 32 (navigation: 4)")
+    parser.add_argument(
+        "--steps", type=_positive_int, default=None, help="default 64 (navigation: the path's)"
+    )
     parser.add_argument("--epochs", type=_positive_int, default=1)
     parser.add_argument("--minibatches", type=_positive_int, default=4)
     parser.add_argument("--seq-len", type=_positive_int, default=32)
@@ -1061,17 +1321,73 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--channels-last", action="store_true", help="trial: channels_last CNN")
     parser.add_argument("--compile", action="store_true", help="trial: torch.compile the learner")
+    nav = parser.add_argument_group("navigation (DVEIMPALA on NavigationEnv)")
+    nav.add_argument(
+        "--navigation",
+        nargs="+",
+        choices=list(NAVIGATION_PATHS),
+        metavar="PATH",
+        help=f"measure the navigation bound of these paths ({', '.join(NAVIGATION_PATHS)}) "
+        "next to DVEIMPALA's training on them, instead of ProcGen's",
+    )
+    nav.add_argument("--train-batch", type=_positive_int, default=None, help="default: the path's")
+    nav.add_argument("--no-training", action="store_true", help="the bounds and the env only")
+    nav.add_argument("--rounds", type=_positive_int, default=3)
+    nav.add_argument("--iterations", type=_positive_int, default=3, help="training per round")
+    nav.add_argument("--warmup", type=_positive_int, default=2, help="training iterations")
+    nav.add_argument("--env-steps", type=_positive_int, default=500, help="per env-alone repeat")
+    nav.add_argument(
+        "--min-time-s", type=float, default=4.0, help="DVEIMPALA's min_time_s_per_iteration"
+    )
     return parser
+
+
+DEFAULT_NAV_OUT = REPO / "benchmarks" / "out" / "roofline_navigation.json"
+
+
+def _main_navigation(parser, args) -> int:
+    overrides = dict(
+        envs=args.envs,
+        steps=args.steps,
+        train_batch=args.train_batch,
+        threads=args.threads,
+        model_config=args.model_config,
+    )
+    try:
+        for path in args.navigation:
+            navigation_setting(path, **dict(overrides, model_config=dict(args.model_config)))
+    except SettingError as exc:
+        parser.error(f"argument {exc.flag}: {exc.message}")
+    report = run_navigation(
+        args.navigation,
+        train=not args.no_training,
+        rounds=args.rounds,
+        iterations=args.iterations,
+        warmup=args.warmup,
+        env_steps=args.env_steps,
+        min_time_s=args.min_time_s,
+        log=lambda message: print(message, flush=True),
+        **overrides,
+    )
+    report = {**report, "machine": machine_info(), **git_info()}
+    out = DEFAULT_NAV_OUT if args.out == DEFAULT_OUT else args.out
+    write_json_atomic(out, report)
+    print()
+    print(format_navigation_summary(report))
+    print(f"written: {out}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.navigation:
+        return _main_navigation(parser, args)
     setting = dict(
         dtype=args.dtype,
         threads=args.threads,
-        envs=args.envs,
-        steps=args.steps,
+        envs=args.envs or 32,
+        steps=args.steps or 64,
         epochs=args.epochs,
         minibatches=args.minibatches,
         seq_len=args.seq_len,
