@@ -669,7 +669,9 @@ def navigation_setting(path: str, **overrides: Any) -> dict[str, Any]:
     try:
         module = _build_navigation_module(setting)
     except (ValueError, TypeError, KeyError) as exc:
-        raise SettingError("--model-config", f"{json.dumps(setting['model_config'])}: {exc}") from exc
+        raise SettingError(
+            "--model-config", f"{json.dumps(setting['model_config'])}: {exc}"
+        ) from exc
     setting["model_config_resolved"] = _jsonable(dict(module.model_config))
     setting["num_parameters"] = sum(p.numel() for p in module.parameters())
     return setting
@@ -757,7 +759,11 @@ def _navigation_obs(visual: dict[str, Any], lead: tuple[int, ...]):
         frames = torch.randn(shape).clamp(min=0)  # ResNet features are post-ReLU
     previous = torch.zeros((*lead, NAV_NUM_ACTIONS + 1))
     previous[..., 0] = 1.0
-    return {"visual": frames, "target": torch.randn((*lead, NAV_GLOVE_DIM)), "previous_action": previous}
+    return {
+        "visual": frames,
+        "target": torch.randn((*lead, NAV_GLOVE_DIM)),
+        "previous_action": previous,
+    }
 
 
 def _measure_navigation(setting: dict[str, Any], log) -> dict[str, Any]:
@@ -886,7 +892,12 @@ def navigation_env_config(path: str, data_dir: str | None = None) -> dict[str, A
     task = {"room_types": ["kitchen"], "targets": ["Fridge"]}
     if path == "miniworld":
         return {"backend": "miniworld", **NAV_FRAME, "scenes": list(NAV_MINIWORLD_SCENES), **task}
-    return {"backend": "savn_offline", "data_dir": data_dir, "scenes": list(NAV_SAVN_SCENES), **task}
+    return {
+        "backend": "savn_offline",
+        "data_dir": data_dir,
+        "scenes": list(NAV_SAVN_SCENES),
+        **task,
+    }
 
 
 def measure_navigation_env(env_config: dict[str, Any], steps: int, repeats: int, seed: int = 0):
@@ -912,7 +923,9 @@ def measure_navigation_env(env_config: dict[str, Any], steps: int, repeats: int,
     return statistics.median(samples), samples
 
 
-def navigation_training_config(setting: dict[str, Any], env_config: dict[str, Any], min_time_s: float):
+def navigation_training_config(
+    setting: dict[str, Any], env_config: dict[str, Any], min_time_s: float
+):
     """DVEIMPALA as the navigation examples train it, on the bound's module and batch shapes."""
     from dve_rllib import DVEIMPALAConfig
 
@@ -950,6 +963,7 @@ def run_navigation(
     warmup: int = 2,
     env_steps: int = 500,
     min_time_s: float = 4.0,
+    learner_threads: Sequence[int | None] = (None,),
     log: Callable[[str], None] | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
@@ -961,7 +975,10 @@ def run_navigation(
     iterations of that path's algorithm] for each path in turn, after
     ``warmup`` training iterations each. Every round's first iteration is
     dropped (it still holds the other algorithm's last in-flight sample).
-    Figures: medians over rounds. ``bound`` = 1 / (model s + env s per env
+    With several ``learner_threads`` (torch threads of the local learner, this
+    process; None = as found) each round trains each in turn, the first as
+    ``training``, the others as ``training_threads_<n>``. Figures: medians
+    over rounds. ``bound`` = 1 / (model s + env s per env
     step): one machine does the env, the rollout and the learner; with two
     cores they overlap at best, so ``min(env, model)`` is reported too.
     """
@@ -973,7 +990,9 @@ def run_navigation(
             from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
 
             log("exporting the MiniWorld scenes in SAVN's offline format ...")
-            export_savn_offline({"backend": "miniworld", **NAV_FRAME}, NAV_MINIWORLD_SCENES, data_dir)
+            export_savn_offline(
+                {"backend": "miniworld", **NAV_FRAME}, NAV_MINIWORLD_SCENES, data_dir
+            )
         env_configs = {path: navigation_env_config(path, data_dir) for path in paths}
         for path in paths:
             log(f"[{path}] env alone ...")
@@ -985,8 +1004,18 @@ def run_navigation(
                 "training": [],
             }
         if train:
-            _train_navigation_rounds(paths, settings, env_configs, report, rounds, iterations,
-                                     warmup, min_time_s, log)
+            _train_navigation_rounds(
+                paths,
+                settings,
+                env_configs,
+                report,
+                rounds,
+                iterations,
+                warmup,
+                min_time_s,
+                log,
+                learner_threads,
+            )
         else:
             for r in range(rounds):
                 for path in paths:
@@ -999,15 +1028,28 @@ def run_navigation(
     return report
 
 
-def _train_navigation_rounds(paths, settings, env_configs, report, rounds, iterations, warmup,
-                             min_time_s, log) -> None:
+def _train_navigation_rounds(
+    paths,
+    settings,
+    env_configs,
+    report,
+    rounds,
+    iterations,
+    warmup,
+    min_time_s,
+    log,
+    learner_threads,
+) -> None:
     import ray
+    import torch
 
     import dve_rllib
     from dve_rllib.ray_local import start_local_head
 
     head = start_local_head(num_cpus=2 * len(paths))
     algos: dict[str, Any] = {}
+    default_threads = torch.get_num_threads()
+    learner_threads = list(learner_threads) or [None]
     try:
         ray.init(address=head.address, log_to_driver=False)
         dve_rllib.register()
@@ -1035,17 +1077,36 @@ def _train_navigation_rounds(paths, settings, env_configs, report, rounds, itera
             for path in paths:
                 entry = report["paths"][path]
                 log(f"[{path}] round {r + 1}/{rounds}: bound ...")
-                entry["bounds"].append(measure_navigation_bound(path, **_overrides_of(settings[path])))
-                rates, phases = [], []
-                for i in range(iterations):
-                    rate, result = train_once(path)
-                    if i > 0 or iterations == 1:
-                        rates.append(rate)
-                        phases.append(inner_phases(result, settings[path]["steps"]))
-                log(f"[{path}] round {r + 1}/{rounds}: training {statistics.median(rates):.1f} env steps/s")
-                entry["training"].append(
-                    {"env_steps_per_s": statistics.median(rates), "iterations": rates, "phases": phases}
+                entry["bounds"].append(
+                    measure_navigation_bound(path, **_overrides_of(settings[path]))
                 )
+                for threads in learner_threads:
+                    # The local learner runs in this process: its torch threads are ours.
+                    torch.set_num_threads(threads or default_threads)
+                    rates, phases = [], []
+                    for i in range(iterations):
+                        rate, result = train_once(path)
+                        if i > 0 or iterations == 1:
+                            rates.append(rate)
+                            phases.append(inner_phases(result, settings[path]["steps"]))
+                    torch.set_num_threads(default_threads)
+                    log(
+                        f"[{path}] round {r + 1}/{rounds}: training {statistics.median(rates):.1f} "
+                        f"env steps/s (learner threads {threads or default_threads})"
+                    )
+                    key = (
+                        "training"
+                        if threads == learner_threads[0]
+                        else f"training_threads_{threads}"
+                    )
+                    entry.setdefault(key, []).append(
+                        {
+                            "env_steps_per_s": statistics.median(rates),
+                            "learner_threads": threads or default_threads,
+                            "iterations": rates,
+                            "phases": phases,
+                        }
+                    )
     finally:
         for algo in algos.values():
             algo.stop()
@@ -1076,6 +1137,7 @@ def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> Non
         min_env_model=min(env, model),
     )
     runs = entry["training"]
+    env_s = entry["env_s_per_step"]
     if runs:
         training = statistics.median(t["env_steps_per_s"] for t in runs)
         entry["training_env_steps_per_s"] = training
@@ -1083,11 +1145,17 @@ def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> Non
         entry["fraction_of_min_env_model"] = training / entry["min_env_model"]
         # Same-round fraction: each round's training over that round's bound.
         per_round = [
-            t["env_steps_per_s"] / (1.0 / (b["rollout_per_env_step_s"] + b["learner_per_env_step_s"]
-                                           + entry["env_s_per_step"]))
+            t["env_steps_per_s"]
+            * (b["rollout_per_env_step_s"] + b["learner_per_env_step_s"] + env_s)
             for t, b in zip(runs, bounds)
         ]
         entry["fraction_per_round"] = per_round
+        for key in [k for k in entry if k.startswith("training_threads_")]:
+            alt = entry[key]
+            entry[f"{key}_env_steps_per_s"] = statistics.median(t["env_steps_per_s"] for t in alt)
+            entry[f"{key}_ratio_same_round"] = statistics.median(
+                a["env_steps_per_s"] / t["env_steps_per_s"] for a, t in zip(alt, runs)
+            )
         phases = [p for t in runs for p in t["phases"]]
         entry["training_phases_median_s"] = {
             key: statistics.median(values)
@@ -1098,14 +1166,25 @@ def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> Non
 
 #: Columns of the navigation summary table (tests/benchmarks check them).
 NAVIGATION_COLUMNS = (
-    "path", "rollout ms", "learner ms", "env ms", "model bound", "env alone", "bound",
-    "training", "of bound", "of min(env, model)",
+    "path",
+    "rollout ms",
+    "learner ms",
+    "env ms",
+    "model bound",
+    "env alone",
+    "bound",
+    "training",
+    "of bound",
+    "of min(env, model)",
 )
 
 
 def format_navigation_summary(report: dict[str, Any]) -> str:
     widths = (14, 11, 11, 8, 13, 11, 8, 10, 10, 20)
-    header = "".join(f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(NAVIGATION_COLUMNS, widths)))
+    header = "".join(
+        f"{c:>{w}}" if i else f"{c:<{w}}"
+        for i, (c, w) in enumerate(zip(NAVIGATION_COLUMNS, widths, strict=True))
+    )
     lines = [
         "navigation roofline: ms per env step (medians), env steps/s; bound = 1 / (rollout + "
         "learner + env), training = DVEIMPALA on the same path and shapes",
@@ -1125,7 +1204,21 @@ def format_navigation_summary(report: dict[str, Any]) -> str:
             "-" if training is None else f"{100 * e['fraction_of_bound']:.0f}%",
             "-" if training is None else f"{100 * e['fraction_of_min_env_model']:.0f}%",
         ]
-        lines.append("".join(f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(cells, widths))))
+        lines.append(
+            "".join(
+                f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+            )
+        )
+    for path, e in report["paths"].items():
+        runs = e.get("training") or []
+        for key in sorted(
+            k for k in e if k.startswith("training_threads_") and k.endswith("_per_s")
+        ):
+            name = key[: -len("_env_steps_per_s")]
+            lines.append(
+                f"{path}: learner threads {name.rsplit('_', 1)[1]} (against {runs[0]['learner_threads']}): "
+                f"{e[key]:.1f} env steps/s, x{e[name + '_ratio_same_round']:.2f} same round"
+            )
     return "\n".join(lines)
 
 
@@ -1302,7 +1395,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(or any other value the module's COMPUTE_DTYPES allows, e.g. auto)",
     )
     parser.add_argument("--threads", type=_positive_int, default=2, help="torch.set_num_threads")
-    parser.add_argument("--envs", type=_positive_int, default=None, help="default 32 (navigation: 4)")
+    parser.add_argument(
+        "--envs", type=_positive_int, default=None, help="default 32 (navigation: 4)"
+    )
     parser.add_argument(
         "--steps", type=_positive_int, default=None, help="default 64 (navigation: the path's)"
     )
@@ -1339,6 +1434,14 @@ def build_parser() -> argparse.ArgumentParser:
     nav.add_argument(
         "--min-time-s", type=float, default=4.0, help="DVEIMPALA's min_time_s_per_iteration"
     )
+    nav.add_argument(
+        "--learner-threads",
+        type=_positive_int,
+        nargs="+",
+        metavar="N",
+        help="torch threads of the local learner (this process), each trained in every round; "
+        "the first gives the table's training column",
+    )
     return parser
 
 
@@ -1366,6 +1469,7 @@ def _main_navigation(parser, args) -> int:
         warmup=args.warmup,
         env_steps=args.env_steps,
         min_time_s=args.min_time_s,
+        learner_threads=args.learner_threads or [None],
         log=lambda message: print(message, flush=True),
         **overrides,
     )
