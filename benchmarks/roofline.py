@@ -1147,14 +1147,14 @@ def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> Non
         per_round = [
             t["env_steps_per_s"]
             * (b["rollout_per_env_step_s"] + b["learner_per_env_step_s"] + env_s)
-            for t, b in zip(runs, bounds)
+            for t, b in zip(runs, bounds, strict=True)
         ]
         entry["fraction_per_round"] = per_round
         for key in [k for k in entry if k.startswith("training_threads_")]:
             alt = entry[key]
             entry[f"{key}_env_steps_per_s"] = statistics.median(t["env_steps_per_s"] for t in alt)
             entry[f"{key}_ratio_same_round"] = statistics.median(
-                a["env_steps_per_s"] / t["env_steps_per_s"] for a, t in zip(alt, runs)
+                a["env_steps_per_s"] / t["env_steps_per_s"] for a, t in zip(alt, runs, strict=True)
             )
         phases = [p for t in runs for p in t["phases"]]
         entry["training_phases_median_s"] = {
@@ -1206,7 +1206,8 @@ def format_navigation_summary(report: dict[str, Any]) -> str:
         ]
         lines.append(
             "".join(
-                f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+                f"{c:>{w}}" if i else f"{c:<{w}}"
+                for i, (c, w) in enumerate(zip(cells, widths, strict=True))
             )
         )
     for path, e in report["paths"].items():
