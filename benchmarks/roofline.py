@@ -1088,7 +1088,17 @@ def _train_navigation_rounds(
                         rate, result = train_once(path)
                         if i > 0 or iterations == 1:
                             rates.append(rate)
-                            phases.append(inner_phases(result, settings[path]["steps"]))
+                            phases.append(
+                                {
+                                    **inner_phases(result, settings[path]["steps"]),
+                                    # The env runner's health: a stall shows here.
+                                    **{
+                                        f"env_runner_group_{k}": v
+                                        for k, v in (result.get("env_runner_group") or {}).items()
+                                        if isinstance(v, (int, float))
+                                    },
+                                }
+                            )
                     torch.set_num_threads(default_threads)
                     log(
                         f"[{path}] round {r + 1}/{rounds}: training {statistics.median(rates):.1f} "
@@ -1153,9 +1163,12 @@ def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> Non
         for key in [k for k in entry if k.startswith("training_threads_")]:
             alt = entry[key]
             entry[f"{key}_env_steps_per_s"] = statistics.median(t["env_steps_per_s"] for t in alt)
-            entry[f"{key}_ratio_same_round"] = statistics.median(
-                a["env_steps_per_s"] / t["env_steps_per_s"] for a, t in zip(alt, runs, strict=True)
-            )
+            ratios = [
+                a["env_steps_per_s"] / t["env_steps_per_s"]
+                for a, t in zip(alt, runs, strict=True)
+                if t["env_steps_per_s"] > 0
+            ]
+            entry[f"{key}_ratio_same_round"] = statistics.median(ratios) if ratios else math.nan
         phases = [p for t in runs for p in t["phases"]]
         entry["training_phases_median_s"] = {
             key: statistics.median(values)
