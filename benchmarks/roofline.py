@@ -964,6 +964,7 @@ def run_navigation(
     env_steps: int = 500,
     min_time_s: float = 4.0,
     learner_threads: Sequence[int | None] = (None,),
+    env_runner_nice: Sequence[int | None] = (None,),
     log: Callable[[str], None] | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
@@ -1015,6 +1016,7 @@ def run_navigation(
                 min_time_s,
                 log,
                 learner_threads,
+                env_runner_nice,
             )
         else:
             for r in range(rounds):
@@ -1039,6 +1041,7 @@ def _train_navigation_rounds(
     min_time_s,
     log,
     learner_threads,
+    env_runner_nice,
 ) -> None:
     import ray
     import torch
@@ -1050,6 +1053,7 @@ def _train_navigation_rounds(
     algos: dict[str, Any] = {}
     default_threads = torch.get_num_threads()
     learner_threads = list(learner_threads) or [None]
+    env_runner_nice = list(env_runner_nice) or [None]
     try:
         ray.init(address=head.address, log_to_driver=False)
         dve_rllib.register()
@@ -1080,9 +1084,11 @@ def _train_navigation_rounds(
                 entry["bounds"].append(
                     measure_navigation_bound(path, **_overrides_of(settings[path]))
                 )
-                for threads in learner_threads:
+                for threads, nice in [(t, n) for t in learner_threads for n in env_runner_nice]:
                     # The local learner runs in this process: its torch threads are ours.
                     torch.set_num_threads(threads or default_threads)
+                    if nice is not None:
+                        _renice_env_runners(algos[path], nice)
                     rates, phases = [], []
                     for i in range(iterations):
                         rate, result = train_once(path)
@@ -1100,19 +1106,18 @@ def _train_navigation_rounds(
                                 }
                             )
                     torch.set_num_threads(default_threads)
+                    label = f"threads_{threads or default_threads}" + (
+                        "" if nice is None else f"_nice_{nice}"
+                    )
                     log(
                         f"[{path}] round {r + 1}/{rounds}: training {statistics.median(rates):.1f} "
-                        f"env steps/s (learner threads {threads or default_threads})"
+                        f"env steps/s ({label})"
                     )
-                    key = (
-                        "training"
-                        if threads == learner_threads[0]
-                        else f"training_threads_{threads}"
-                    )
-                    entry.setdefault(key, []).append(
+                    first = (threads, nice) == (learner_threads[0], env_runner_nice[0])
+                    entry.setdefault("training" if first else f"training_{label}", []).append(
                         {
                             "env_steps_per_s": statistics.median(rates),
-                            "learner_threads": threads or default_threads,
+                            "label": label,
                             "iterations": rates,
                             "phases": phases,
                         }
@@ -1122,6 +1127,20 @@ def _train_navigation_rounds(
             algo.stop()
         ray.shutdown()
         head.stop()
+
+
+def _renice_env_runners(algo, nice: int) -> None:
+    """Every thread of the algorithm's remote env runners to ``nice`` (Ray starts them at 15)."""
+
+    def pid(_runner) -> int:
+        return os.getpid()
+
+    for runner_pid in algo.env_runner_group.foreach_env_runner(pid, local_env_runner=False):
+        for task in Path(f"/proc/{runner_pid}/task").iterdir():
+            try:
+                os.setpriority(os.PRIO_PROCESS, int(task.name), nice)
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
 
 
 def _overrides_of(setting: dict[str, Any]) -> dict[str, Any]:
@@ -1160,7 +1179,7 @@ def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> Non
             for t, b in zip(runs, bounds, strict=True)
         ]
         entry["fraction_per_round"] = per_round
-        for key in [k for k in entry if k.startswith("training_threads_")]:
+        for key in [k for k in entry if k.startswith("training_") and isinstance(entry[k], list)]:
             alt = entry[key]
             entry[f"{key}_env_steps_per_s"] = statistics.median(t["env_steps_per_s"] for t in alt)
             ratios = [
@@ -1225,12 +1244,12 @@ def format_navigation_summary(report: dict[str, Any]) -> str:
         )
     for path, e in report["paths"].items():
         runs = e.get("training") or []
-        for key in sorted(
-            k for k in e if k.startswith("training_threads_") and k.endswith("_per_s")
-        ):
+        for key in sorted(k for k in e if k.startswith("training_") and k.endswith("_per_s")):
             name = key[: -len("_env_steps_per_s")]
+            if name == "training":
+                continue
             lines.append(
-                f"{path}: learner threads {name.rsplit('_', 1)[1]} (against {runs[0]['learner_threads']}): "
+                f"{path}: {name[len('training_') :]} (against {runs[0]['label']}): "
                 f"{e[key]:.1f} env steps/s, x{e[name + '_ratio_same_round']:.2f} same round"
             )
     return "\n".join(lines)
@@ -1456,6 +1475,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="torch threads of the local learner (this process), each trained in every round; "
         "the first gives the table's training column",
     )
+    nav.add_argument(
+        "--env-runner-nice",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="niceness of the env runner's threads (Ray starts workers at 15), each trained in "
+        "every round (after --learner-threads' values); lowering it needs root",
+    )
     return parser
 
 
@@ -1484,6 +1511,7 @@ def _main_navigation(parser, args) -> int:
         env_steps=args.env_steps,
         min_time_s=args.min_time_s,
         learner_threads=args.learner_threads or [None],
+        env_runner_nice=args.env_runner_nice or [None],
         log=lambda message: print(message, flush=True),
         **overrides,
     )
