@@ -590,6 +590,671 @@ def _jsonable(value):
     return repr(value)
 
 
+# --- navigation (DVEIMPALA on NavigationEnv) ------------------------------------------
+
+#: The navigation bound's two input paths and their settings: the module and the
+#: batch shapes of the 2-CPU navigation runs (benchmarks/navigation.py trains the
+#: same). ``savn_offline``: SAVN's model (LSTM 512, sequences of 50 as the
+#: paper's 50 steps per update) on ResNet-sized features; ``miniworld``: the
+#: short MiniWorld example's (tuned_examples/miniworld_nav_short.yaml) frames
+#: and small model. Both: 4 envs in one env runner, the train batch two
+#: fragments (IMPALA: one update of the whole batch).
+#: The critic both paths train with (benchmarks/navigation.py's): DVE, N_b 3.
+NAV_DVE = {"dve_value_head": "dve", "dve_num_heads": 3}
+NAVIGATION_PATHS: dict[str, dict[str, Any]] = {
+    "savn_offline": {
+        "visual": {"shape": (512, 7, 7), "dtype": "float32"},
+        "model_config": {"lstm_cell_size": 512, "max_seq_len": 50, **NAV_DVE},
+        "envs": 4,
+        "steps": 50,
+        "train_batch": 400,
+    },
+    "miniworld": {
+        "visual": {"shape": (32, 32, 3), "dtype": "uint8"},
+        "model_config": {
+            "cnn_channels": [16, 32],
+            "lstm_cell_size": 128,
+            "max_seq_len": 30,
+            "nav_dropout": 0.0,
+            **NAV_DVE,
+        },
+        "envs": 4,
+        "steps": 30,
+        "train_batch": 120,
+    },
+}
+NAV_NUM_ACTIONS = 6
+NAV_GLOVE_DIM = 300
+# IMPALA's loss coefficients and optimizer as the navigation examples set them.
+NAV_LR = 1e-3
+NAV_GRAD_CLIP = 40.0
+
+
+def navigation_setting(path: str, **overrides: Any) -> dict[str, Any]:
+    """The path's setting with overrides (None = keep); raises SettingError on a bad one."""
+    if path not in NAVIGATION_PATHS:
+        raise SettingError("--navigation", f"{path!r}; allowed: {list(NAVIGATION_PATHS)}")
+    base = NAVIGATION_PATHS[path]
+    setting = {
+        "path": path,
+        "visual": dict(base["visual"]),
+        "model_config": {**base["model_config"], **(overrides.pop("model_config", None) or {})},
+        "envs": base["envs"],
+        "steps": base["steps"],
+        "train_batch": base["train_batch"],
+        "threads": 2,
+        "repeats": 3,
+    }
+    for key, value in overrides.items():
+        if value is not None:
+            setting[key] = value
+    flags = {
+        "envs": "--envs",
+        "steps": "--steps",
+        "train_batch": "--train-batch",
+        "threads": "--threads",
+        "repeats": "--repeats",
+    }
+    for key, flag in flags.items():
+        value = setting[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SettingError(flag, f"{value!r} is not a positive integer")
+    seq_len = int(setting["model_config"]["max_seq_len"])
+    if setting["train_batch"] % seq_len:
+        raise SettingError(
+            "--train-batch",
+            f"{setting['train_batch']} is not a multiple of max_seq_len {seq_len} "
+            "(the learner's batch is whole sequences)",
+        )
+    try:
+        module = _build_navigation_module(setting)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise SettingError(
+            "--model-config", f"{json.dumps(setting['model_config'])}: {exc}"
+        ) from exc
+    setting["model_config_resolved"] = _jsonable(dict(module.model_config))
+    setting["num_parameters"] = sum(p.numel() for p in module.parameters())
+    return setting
+
+
+def _navigation_spaces(visual: dict[str, Any]):
+    import gymnasium as gym
+    import numpy as np
+
+    if visual["dtype"] == "uint8":
+        visual_space = gym.spaces.Box(0, 255, tuple(visual["shape"]), np.uint8)
+    else:
+        visual_space = gym.spaces.Box(-np.inf, np.inf, tuple(visual["shape"]), np.float32)
+    obs = gym.spaces.Dict(
+        {
+            "visual": visual_space,
+            "target": gym.spaces.Box(-np.inf, np.inf, (NAV_GLOVE_DIM,), np.float32),
+            "previous_action": gym.spaces.Box(0.0, 1.0, (NAV_NUM_ACTIONS + 1,), np.float32),
+        }
+    )
+    return obs, gym.spaces.Discrete(NAV_NUM_ACTIONS)
+
+
+def _build_navigation_module(setting: dict[str, Any], inference_only: bool = False):
+    from dve_rllib.models.rl_module import ActorCriticRLModule
+
+    obs_space, action_space = _navigation_spaces(setting["visual"])
+    return ActorCriticRLModule(
+        observation_space=obs_space,
+        action_space=action_space,
+        model_config=dict(setting["model_config"]),
+        inference_only=inference_only,
+    )
+
+
+def measure_navigation_bound(
+    path: str = "savn_offline",
+    *,
+    seed: int = 0,
+    log: Callable[[str], None] | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Times DVEIMPALA's navigation work in plain torch; returns the report dict.
+
+    ``path`` is a key of :data:`NAVIGATION_PATHS`; ``overrides`` (envs, steps,
+    train_batch, threads, repeats, model_config: merged into the path's) change
+    its setting. Phases, each the median over ``repeats`` after a warm-up call:
+
+    - ``rollout_s``: ``steps`` sequential steps of ``forward_exploration`` of
+      the env runners' module (inference_only) on ``envs`` observations
+      [E, 1, ...], the recurrent state (h, c, prev_probs) carried, plus an action
+      sample per step; per env step = rollout_s / (envs x steps);
+    - ``learner_s``: one update of the whole train batch as [train_batch /
+      max_seq_len, max_seq_len] sequences: ``_forward_train``, an actor-critic
+      loss (policy gradient with given advantages, value MSE from
+      ``compute_values(embeddings=...)``, entropy 0.01; no V-trace arithmetic,
+      no L_CC), backward, gradient clipping at 40, Adam; per env step =
+      learner_s / train_batch.
+
+    ``bound_env_steps_per_s`` = 1 / (rollout per step + learner per step): the
+    model's compute only, on one thread pool, with no env stepping (see
+    ``benchmarks/navigation.py`` for the env-alone rates and the training).
+    """
+    import torch
+
+    log = log or (lambda message: None)
+    setting = navigation_setting(path, **overrides)
+    previous_threads = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torch.set_num_threads(setting["threads"])
+        try:
+            return _measure_navigation(setting, log)
+        finally:
+            torch.set_num_threads(previous_threads)
+
+
+def _navigation_obs(visual: dict[str, Any], lead: tuple[int, ...]):
+    import torch
+
+    shape = (*lead, *visual["shape"])
+    if visual["dtype"] == "uint8":
+        frames = torch.randint(0, 256, shape, dtype=torch.uint8)
+    else:
+        frames = torch.randn(shape).clamp(min=0)  # ResNet features are post-ReLU
+    previous = torch.zeros((*lead, NAV_NUM_ACTIONS + 1))
+    previous[..., 0] = 1.0
+    return {
+        "visual": frames,
+        "target": torch.randn((*lead, NAV_GLOVE_DIM)),
+        "previous_action": previous,
+    }
+
+
+def _measure_navigation(setting: dict[str, Any], log) -> dict[str, Any]:
+    import torch
+    from ray.rllib.core.columns import Columns
+
+    envs, steps = setting["envs"], setting["steps"]
+    seq_len = int(setting["model_config"]["max_seq_len"])
+    rows = setting["train_batch"] // seq_len
+    runner_module = _build_navigation_module(setting, inference_only=True)
+    learner_module = _build_navigation_module(setting)
+
+    def initial_state(n: int) -> dict[str, torch.Tensor]:
+        return {
+            k: torch.as_tensor(v).expand(n, *v.shape).contiguous()
+            for k, v in learner_module.get_initial_state().items()
+        }
+
+    # A fresh [E, 1, ...] observation per step, as the env runner's connectors build them.
+    step_obs = [_navigation_obs(setting["visual"], (envs, 1)) for _ in range(steps)]
+
+    def rollout(num_steps: int = steps) -> None:
+        runner_module.eval()
+        state = initial_state(envs)
+        with torch.no_grad():
+            for obs in step_obs[:num_steps]:
+                out = runner_module.forward_exploration({Columns.OBS: obs, Columns.STATE_IN: state})
+                logits = out[Columns.ACTION_DIST_INPUTS].reshape(envs, -1)
+                torch.multinomial(torch.softmax(logits, dim=-1), 1)
+                state = out[Columns.STATE_OUT]
+
+    batch = {
+        Columns.OBS: _navigation_obs(setting["visual"], (rows, seq_len)),
+        Columns.STATE_IN: initial_state(rows),
+        Columns.SEQ_LENS: torch.full((rows,), seq_len, dtype=torch.int32),
+        Columns.ACTIONS: torch.randint(0, NAV_NUM_ACTIONS, (rows, seq_len)),
+        Columns.ADVANTAGES: torch.randn(rows, seq_len),
+        Columns.VALUE_TARGETS: torch.randn(rows, seq_len),
+    }
+    optimizer = torch.optim.Adam(learner_module.parameters(), lr=NAV_LR)
+
+    def update() -> None:
+        learner_module.train()
+        fwd = learner_module._forward_train(batch)
+        logp_all = torch.log_softmax(fwd[Columns.ACTION_DIST_INPUTS], dim=-1)
+        logp = logp_all.gather(-1, batch[Columns.ACTIONS].unsqueeze(-1)).squeeze(-1)
+        values = learner_module.compute_values(batch, embeddings=fwd[Columns.EMBEDDINGS])
+        entropy = -(logp_all.exp() * logp_all).sum(-1)
+        loss = (
+            -(logp * batch[Columns.ADVANTAGES]).mean()
+            + 0.5 * (values - batch[Columns.VALUE_TARGETS]).square().mean()
+            - 0.01 * entropy.mean()
+        )
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(learner_module.parameters(), NAV_GRAD_CLIP)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+
+    log("warm-up ...")
+    rollout(num_steps=2)
+    update()
+    _CPU_SAMPLES.clear()
+    load_before = _loadavg()
+    samples: dict[str, list[float]] = {"rollout_s": [], "learner_s": []}
+    for r in range(setting["repeats"]):
+        log(f"repeat {r + 1}/{setting['repeats']} ...")
+        samples["rollout_s"].append(_timed(rollout))
+        samples["learner_s"].append(_timed(update))
+    wall_total = sum(w for w, _ in _CPU_SAMPLES)
+    cpu_total = sum(c for _, c in _CPU_SAMPLES)
+    phases = {k: statistics.median(v) for k, v in samples.items()}
+    rollout_per_step = phases["rollout_s"] / (envs * steps)
+    learner_per_step = phases["learner_s"] / setting["train_batch"]
+    public = {k: v for k, v in setting.items() if k != "model_config_resolved"}
+    return {
+        "navigation": setting["path"],
+        "setting": {
+            **public,
+            "visual": {**setting["visual"], "shape": list(setting["visual"]["shape"])},
+            "seq_len": seq_len,
+            "rows": rows,
+            "model_config_resolved": setting["model_config_resolved"],
+            "data": "random observations, actions, advantages and targets (no env stepped)",
+        },
+        "phases_median_s": phases,
+        "phase_samples_s": samples,
+        "rollout_per_env_step_s": rollout_per_step,
+        "learner_per_env_step_s": learner_per_step,
+        "bound_env_steps_per_s": 1.0 / (rollout_per_step + learner_per_step),
+        "contention": {
+            "cpu_per_wall": cpu_total / wall_total if wall_total > 0 else None,
+            "loadavg_1min_before": load_before,
+            "loadavg_1min_after": _loadavg(),
+        },
+    }
+
+
+def format_navigation_table(report: dict[str, Any]) -> str:
+    s = report["setting"]
+    lines = [
+        f"navigation roofline ({report['navigation']}): visual {tuple(s['visual']['shape'])} "
+        f"{s['visual']['dtype']}, LSTM {s['model_config_resolved']['lstm_cell_size']}, "
+        f"{s['num_parameters']:,} parameters; rollout {s['envs']} envs x {s['steps']} steps, "
+        f"learner {s['rows']} sequences x {s['seq_len']} steps, {s['threads']} threads",
+        "",
+        f"{'phase':<28}{'median s':>10}{'ms / env step':>16}",
+        f"{'rollout':<28}{report['phases_median_s']['rollout_s']:>10.3f}"
+        f"{1e3 * report['rollout_per_env_step_s']:>16.2f}",
+        f"{'learner update':<28}{report['phases_median_s']['learner_s']:>10.3f}"
+        f"{1e3 * report['learner_per_env_step_s']:>16.2f}",
+        "",
+        f"{'bound (env steps/s)':<28}{report['bound_env_steps_per_s']:>10.1f}",
+    ]
+    return "\n".join(lines)
+
+
+# The scenes both paths run on: MiniWorld's kitchens 1 and 2 at 32x32 (the short
+# example's), rendered per step, or exported once in SAVN's offline format.
+NAV_MINIWORLD_SCENES = ["miniworld_kitchen_1", "miniworld_kitchen_2"]
+NAV_SAVN_SCENES = ["FloorPlan1_physics", "FloorPlan2_physics"]  # SAVN's names of the same
+NAV_FRAME = {"frame_width": 32, "frame_height": 32}
+
+
+def navigation_env_config(path: str, data_dir: str | None = None) -> dict[str, Any]:
+    """NavigationEnv's config of a path (``data_dir``: the savn_offline export)."""
+    task = {"room_types": ["kitchen"], "targets": ["Fridge"]}
+    if path == "miniworld":
+        return {"backend": "miniworld", **NAV_FRAME, "scenes": list(NAV_MINIWORLD_SCENES), **task}
+    return {
+        "backend": "savn_offline",
+        "data_dir": data_dir,
+        "scenes": list(NAV_SAVN_SCENES),
+        **task,
+    }
+
+
+def measure_navigation_env(env_config: dict[str, Any], steps: int, repeats: int, seed: int = 0):
+    """The env alone: median s per step of random actions (resets included) after a warm-up."""
+    from dve_rllib.envs.navigation.env import NavigationEnv, clear_backend_cache
+
+    clear_backend_cache()
+    env = NavigationEnv(env_config)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset()
+
+    try:
+        run(min(steps, 50))  # builds the scenes, fills the caches
+        samples = [_timed(run, steps) / steps for _ in range(repeats)]
+    finally:
+        env.close()
+    return statistics.median(samples), samples
+
+
+def navigation_training_config(
+    setting: dict[str, Any], env_config: dict[str, Any], min_time_s: float
+):
+    """DVEIMPALA as the navigation examples train it, on the bound's module and batch shapes."""
+    from dve_rllib import DVEIMPALAConfig
+
+    mc = {k: v for k, v in setting["model_config"].items() if not k.startswith("dve_")}
+    dve = {k: v for k, v in setting["model_config"].items() if k.startswith("dve_")}
+    return (
+        DVEIMPALAConfig()
+        .environment("navigation", env_config=env_config)
+        .env_runners(
+            num_env_runners=1,
+            num_envs_per_env_runner=setting["envs"],
+            rollout_fragment_length=setting["steps"],
+        )
+        .learners(num_learners=0)
+        .training(
+            train_batch_size_per_learner=setting["train_batch"],
+            lr=NAV_LR,
+            grad_clip=NAV_GRAD_CLIP,
+            entropy_coeff=0.01,
+            vf_loss_coeff=0.5,
+        )
+        .rl_module(model_config=mc)
+        .dve(**dve, dve_cc_schedule="always")
+        .reporting(min_time_s_per_iteration=min_time_s)
+        .debugging(seed=0)
+    )
+
+
+def run_navigation(
+    paths: Sequence[str],
+    *,
+    train: bool = True,
+    rounds: int = 3,
+    iterations: int = 3,
+    warmup: int = 2,
+    env_steps: int = 500,
+    min_time_s: float = 4.0,
+    learner_threads: Sequence[int | None] = (None,),
+    env_runner_nice: Sequence[int | None] = (None,),
+    log: Callable[[str], None] | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """The navigation bound of each path, next to DVEIMPALA's training on it, interleaved.
+
+    Per path, in one process: the env alone (``measure_navigation_env``), then
+    ``rounds`` rounds of [one plain-torch bound measurement
+    (``measure_navigation_bound``, ``repeats`` 1) and ``iterations`` training
+    iterations of that path's algorithm] for each path in turn, after
+    ``warmup`` training iterations each. Every round's first iteration is
+    dropped (it still holds the other algorithm's last in-flight sample).
+    With several ``learner_threads`` (torch threads of the local learner, this
+    process; None = as found) each round trains each in turn, the first as
+    ``training``, the others as ``training_threads_<n>``. Figures: medians
+    over rounds. ``bound`` = 1 / (model s + env s per env
+    step): one machine does the env, the rollout and the learner; with two
+    cores they overlap at best, so ``min(env, model)`` is reported too.
+    """
+    log = log or (lambda message: None)
+    settings = {path: navigation_setting(path, **dict(overrides, repeats=1)) for path in paths}
+    report: dict[str, Any] = {"paths": {}}
+    with tempfile.TemporaryDirectory(prefix="dve_nav_roofline_") as data_dir:
+        if "savn_offline" in paths:
+            from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
+
+            log("exporting the MiniWorld scenes in SAVN's offline format ...")
+            export_savn_offline(
+                {"backend": "miniworld", **NAV_FRAME}, NAV_MINIWORLD_SCENES, data_dir
+            )
+        env_configs = {path: navigation_env_config(path, data_dir) for path in paths}
+        for path in paths:
+            log(f"[{path}] env alone ...")
+            env_s, env_samples = measure_navigation_env(env_configs[path], env_steps, 3)
+            report["paths"][path] = {
+                "env_s_per_step": env_s,
+                "env_samples_s": env_samples,
+                "bounds": [],
+                "training": [],
+            }
+        if train:
+            _train_navigation_rounds(
+                paths,
+                settings,
+                env_configs,
+                report,
+                rounds,
+                iterations,
+                warmup,
+                min_time_s,
+                log,
+                learner_threads,
+                env_runner_nice,
+            )
+        else:
+            for r in range(rounds):
+                for path in paths:
+                    log(f"[{path}] round {r + 1}/{rounds}: bound ...")
+                    report["paths"][path]["bounds"].append(
+                        measure_navigation_bound(path, **dict(overrides, repeats=1))
+                    )
+    for path, entry in report["paths"].items():
+        _summarise_navigation(entry, settings[path])
+    return report
+
+
+def _train_navigation_rounds(
+    paths,
+    settings,
+    env_configs,
+    report,
+    rounds,
+    iterations,
+    warmup,
+    min_time_s,
+    log,
+    learner_threads,
+    env_runner_nice,
+) -> None:
+    import ray
+    import torch
+
+    import dve_rllib
+    from dve_rllib.ray_local import start_local_head
+
+    head = start_local_head(num_cpus=2 * len(paths))
+    algos: dict[str, Any] = {}
+    default_threads = torch.get_num_threads()
+    learner_threads = list(learner_threads) or [None]
+    env_runner_nice = list(env_runner_nice) or [None]
+    try:
+        ray.init(address=head.address, log_to_driver=False)
+        dve_rllib.register()
+        lifetime = dict.fromkeys(paths, 0)
+
+        def train_once(path: str) -> tuple[float, dict]:
+            start = time.perf_counter()
+            result = algos[path].train()
+            elapsed = time.perf_counter() - start
+            now = result["env_runners"].get("num_env_steps_sampled_lifetime") or lifetime[path]
+            rate, lifetime[path] = (now - lifetime[path]) / elapsed, now
+            return rate, result
+
+        for path in paths:
+            log(f"[{path}] building DVEIMPALA ...")
+            algos[path] = navigation_training_config(
+                settings[path], env_configs[path], min_time_s
+            ).build_algo()
+            for i in range(warmup):
+                rate, _ = train_once(path)
+                log(f"[{path}] warm-up iteration {i + 1}/{warmup}: {rate:.1f} env steps/s")
+        from benchmarks.throughput import inner_phases
+
+        for r in range(rounds):
+            for path in paths:
+                entry = report["paths"][path]
+                log(f"[{path}] round {r + 1}/{rounds}: bound ...")
+                entry["bounds"].append(
+                    measure_navigation_bound(path, **_overrides_of(settings[path]))
+                )
+                for threads, nice in [(t, n) for t in learner_threads for n in env_runner_nice]:
+                    # The local learner runs in this process: its torch threads are ours.
+                    torch.set_num_threads(threads or default_threads)
+                    if nice is not None:
+                        _renice_env_runners(algos[path], nice)
+                    rates, phases = [], []
+                    for i in range(iterations):
+                        rate, result = train_once(path)
+                        if i > 0 or iterations == 1:
+                            rates.append(rate)
+                            phases.append(
+                                {
+                                    **inner_phases(result, settings[path]["steps"]),
+                                    # The env runner's health: a stall shows here.
+                                    **{
+                                        f"env_runner_group_{k}": v
+                                        for k, v in (result.get("env_runner_group") or {}).items()
+                                        if isinstance(v, (int, float))
+                                    },
+                                }
+                            )
+                    torch.set_num_threads(default_threads)
+                    label = f"threads_{threads or default_threads}" + (
+                        "" if nice is None else f"_nice_{nice}"
+                    )
+                    log(
+                        f"[{path}] round {r + 1}/{rounds}: training {statistics.median(rates):.1f} "
+                        f"env steps/s ({label})"
+                    )
+                    first = (threads, nice) == (learner_threads[0], env_runner_nice[0])
+                    entry.setdefault("training" if first else f"training_{label}", []).append(
+                        {
+                            "env_steps_per_s": statistics.median(rates),
+                            "label": label,
+                            "iterations": rates,
+                            "phases": phases,
+                        }
+                    )
+    finally:
+        for algo in algos.values():
+            algo.stop()
+        ray.shutdown()
+        head.stop()
+
+
+def _renice_env_runners(algo, nice: int) -> None:
+    """Every thread of the algorithm's remote env runners to ``nice`` (Ray starts them at 15)."""
+
+    def pid(_runner) -> int:
+        return os.getpid()
+
+    for runner_pid in algo.env_runner_group.foreach_env_runner(pid, local_env_runner=False):
+        for task in Path(f"/proc/{runner_pid}/task").iterdir():
+            try:
+                os.setpriority(os.PRIO_PROCESS, int(task.name), nice)
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+
+
+def _overrides_of(setting: dict[str, Any]) -> dict[str, Any]:
+    keys = ("envs", "steps", "train_batch", "threads")
+    return {**{k: setting[k] for k in keys}, "repeats": 1, "model_config": setting["model_config"]}
+
+
+def _summarise_navigation(entry: dict[str, Any], setting: dict[str, Any]) -> None:
+    bounds = entry["bounds"]
+    rollout = statistics.median(b["rollout_per_env_step_s"] for b in bounds)
+    learner = statistics.median(b["learner_per_env_step_s"] for b in bounds)
+    model = 1.0 / (rollout + learner)
+    env = 1.0 / entry["env_s_per_step"]
+    entry.update(
+        setting={k: v for k, v in bounds[0]["setting"].items()},
+        rollout_ms_per_step=1e3 * rollout,
+        learner_ms_per_step=1e3 * learner,
+        env_ms_per_step=1e3 * entry["env_s_per_step"],
+        model_bound=model,
+        model_bound_per_round=[b["bound_env_steps_per_s"] for b in bounds],
+        env_alone=env,
+        bound=1.0 / (rollout + learner + entry["env_s_per_step"]),
+        min_env_model=min(env, model),
+    )
+    runs = entry["training"]
+    env_s = entry["env_s_per_step"]
+    if runs:
+        training = statistics.median(t["env_steps_per_s"] for t in runs)
+        entry["training_env_steps_per_s"] = training
+        entry["fraction_of_bound"] = training / entry["bound"]
+        entry["fraction_of_min_env_model"] = training / entry["min_env_model"]
+        # Same-round fraction: each round's training over that round's bound.
+        per_round = [
+            t["env_steps_per_s"]
+            * (b["rollout_per_env_step_s"] + b["learner_per_env_step_s"] + env_s)
+            for t, b in zip(runs, bounds, strict=True)
+        ]
+        entry["fraction_per_round"] = per_round
+        for key in [k for k in entry if k.startswith("training_") and isinstance(entry[k], list)]:
+            alt = entry[key]
+            entry[f"{key}_env_steps_per_s"] = statistics.median(t["env_steps_per_s"] for t in alt)
+            ratios = [
+                a["env_steps_per_s"] / t["env_steps_per_s"]
+                for a, t in zip(alt, runs, strict=True)
+                if t["env_steps_per_s"] > 0
+            ]
+            entry[f"{key}_ratio_same_round"] = statistics.median(ratios) if ratios else math.nan
+        phases = [p for t in runs for p in t["phases"]]
+        entry["training_phases_median_s"] = {
+            key: statistics.median(values)
+            for key in (phases[0] if phases else {})
+            if (values := [p[key] for p in phases if p.get(key) is not None])
+        }
+
+
+#: Columns of the navigation summary table (tests/benchmarks check them).
+NAVIGATION_COLUMNS = (
+    "path",
+    "rollout ms",
+    "learner ms",
+    "env ms",
+    "model bound",
+    "env alone",
+    "bound",
+    "training",
+    "of bound",
+    "of min(env, model)",
+)
+
+
+def format_navigation_summary(report: dict[str, Any]) -> str:
+    widths = (14, 11, 11, 8, 13, 11, 8, 10, 10, 20)
+    header = "".join(
+        f"{c:>{w}}" if i else f"{c:<{w}}"
+        for i, (c, w) in enumerate(zip(NAVIGATION_COLUMNS, widths, strict=True))
+    )
+    lines = [
+        "navigation roofline: ms per env step (medians), env steps/s; bound = 1 / (rollout + "
+        "learner + env), training = DVEIMPALA on the same path and shapes",
+        header,
+    ]
+    for path, e in report["paths"].items():
+        training = e.get("training_env_steps_per_s")
+        cells = [
+            path,
+            f"{e['rollout_ms_per_step']:.2f}",
+            f"{e['learner_ms_per_step']:.2f}",
+            f"{e['env_ms_per_step']:.2f}",
+            f"{e['model_bound']:.1f}",
+            f"{e['env_alone']:.1f}",
+            f"{e['bound']:.1f}",
+            "-" if training is None else f"{training:.1f}",
+            "-" if training is None else f"{100 * e['fraction_of_bound']:.0f}%",
+            "-" if training is None else f"{100 * e['fraction_of_min_env_model']:.0f}%",
+        ]
+        lines.append(
+            "".join(
+                f"{c:>{w}}" if i else f"{c:<{w}}"
+                for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+            )
+        )
+    for path, e in report["paths"].items():
+        runs = e.get("training") or []
+        for key in sorted(k for k in e if k.startswith("training_") and k.endswith("_per_s")):
+            name = key[: -len("_env_steps_per_s")]
+            if name == "training":
+                continue
+            lines.append(
+                f"{path}: {name[len('training_') :]} (against {runs[0]['label']}): "
+                f"{e[key]:.1f} env steps/s, x{e[name + '_ratio_same_round']:.2f} same round"
+            )
+    return "\n".join(lines)
+
+
 # --- report -------------------------------------------------------------------------
 
 
@@ -763,8 +1428,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(or any other value the module's COMPUTE_DTYPES allows, e.g. auto)",
     )
     parser.add_argument("--threads", type=_positive_int, default=2, help="torch.set_num_threads")
-    parser.add_argument("--envs", type=_positive_int, default=32)
-    parser.add_argument("--steps", type=_positive_int, default=64)
+    parser.add_argument(
+        "--envs", type=_positive_int, default=None, help="default 32 (navigation: 4)"
+    )
+    parser.add_argument(
+        "--steps", type=_positive_int, default=None, help="default 64 (navigation: the path's)"
+    )
     parser.add_argument("--epochs", type=_positive_int, default=1)
     parser.add_argument("--minibatches", type=_positive_int, default=4)
     parser.add_argument("--seq-len", type=_positive_int, default=32)
@@ -780,17 +1449,91 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--channels-last", action="store_true", help="trial: channels_last CNN")
     parser.add_argument("--compile", action="store_true", help="trial: torch.compile the learner")
+    nav = parser.add_argument_group("navigation (DVEIMPALA on NavigationEnv)")
+    nav.add_argument(
+        "--navigation",
+        nargs="+",
+        choices=list(NAVIGATION_PATHS),
+        metavar="PATH",
+        help=f"measure the navigation bound of these paths ({', '.join(NAVIGATION_PATHS)}) "
+        "next to DVEIMPALA's training on them, instead of ProcGen's",
+    )
+    nav.add_argument("--train-batch", type=_positive_int, default=None, help="default: the path's")
+    nav.add_argument("--no-training", action="store_true", help="the bounds and the env only")
+    nav.add_argument("--rounds", type=_positive_int, default=3)
+    nav.add_argument("--iterations", type=_positive_int, default=3, help="training per round")
+    nav.add_argument("--warmup", type=_positive_int, default=2, help="training iterations")
+    nav.add_argument("--env-steps", type=_positive_int, default=500, help="per env-alone repeat")
+    nav.add_argument(
+        "--min-time-s", type=float, default=4.0, help="DVEIMPALA's min_time_s_per_iteration"
+    )
+    nav.add_argument(
+        "--learner-threads",
+        type=_positive_int,
+        nargs="+",
+        metavar="N",
+        help="torch threads of the local learner (this process), each trained in every round; "
+        "the first gives the table's training column",
+    )
+    nav.add_argument(
+        "--env-runner-nice",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="niceness of the env runner's threads (Ray starts workers at 15), each trained in "
+        "every round (after --learner-threads' values); lowering it needs root",
+    )
     return parser
+
+
+DEFAULT_NAV_OUT = REPO / "benchmarks" / "out" / "roofline_navigation.json"
+
+
+def _main_navigation(parser, args) -> int:
+    overrides = dict(
+        envs=args.envs,
+        steps=args.steps,
+        train_batch=args.train_batch,
+        threads=args.threads,
+        model_config=args.model_config,
+    )
+    try:
+        for path in args.navigation:
+            navigation_setting(path, **dict(overrides, model_config=dict(args.model_config)))
+    except SettingError as exc:
+        parser.error(f"argument {exc.flag}: {exc.message}")
+    report = run_navigation(
+        args.navigation,
+        train=not args.no_training,
+        rounds=args.rounds,
+        iterations=args.iterations,
+        warmup=args.warmup,
+        env_steps=args.env_steps,
+        min_time_s=args.min_time_s,
+        learner_threads=args.learner_threads or [None],
+        env_runner_nice=args.env_runner_nice or [None],
+        log=lambda message: print(message, flush=True),
+        **overrides,
+    )
+    report = {**report, "machine": machine_info(), **git_info()}
+    out = DEFAULT_NAV_OUT if args.out == DEFAULT_OUT else args.out
+    write_json_atomic(out, report)
+    print()
+    print(format_navigation_summary(report))
+    print(f"written: {out}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.navigation:
+        return _main_navigation(parser, args)
     setting = dict(
         dtype=args.dtype,
         threads=args.threads,
-        envs=args.envs,
-        steps=args.steps,
+        envs=args.envs or 32,
+        steps=args.steps or 64,
         epochs=args.epochs,
         minibatches=args.minibatches,
         seq_len=args.seq_len,
