@@ -53,6 +53,16 @@ PPO2_DEFAULTS: dict[str, Any] = {
     "values_from_rollout": True,
 }
 
+#: The SAVN options (``SAVNConfig.savn(...)``) and their defaults, SAVN's own
+#: (allenai/savn: ``inner_lr``, ``num_steps`` for SAVN, ``gradient_limit``): one SGD step
+#: of the policy on the learned loss after every window of 6 steps, at most 4 per
+#: episode, learning rate 1e-4. The RLModule reads them under the same keys.
+SAVN_DEFAULTS: dict[str, Any] = {
+    "savn_inner_lr": 1e-4,
+    "savn_window_steps": 6,
+    "savn_max_inner_steps": 4,
+}
+
 #: The RLModule's defaults for the option keys it reads, when no config sets them
 #: (a bare module, or RLlib's own PPOConfig with this module): the scalar critic of
 #: the CNN-LSTM baseline, and no values computed while sampling, since only

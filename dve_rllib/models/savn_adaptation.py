@@ -1,0 +1,160 @@
+"""SAVN's test-time adaptation in plain torch: the learned interaction loss and the inner SGD step.
+
+SAVN (Wortsman et al. 2019, allenai/savn ``models/savn.py``, ``models/tcn.py``,
+``runners/train_util.py``) adapts the policy inside every episode: after each
+window of ``num_steps`` (6) steps, while the episode goes on and at most
+``gradient_limit`` (4) times, the learned loss of the window gives one SGD
+step on the policy's parameters (``inner_lr`` 1e-4), with ``create_graph``
+so that the episode's loss differentiates through it into the initial
+parameters and the learned loss's own.
+
+The learned loss (:class:`LearnedLoss`): the window's rows are
+``[h_t, softmax(logits_t)]`` (the LSTM output and the action probabilities
+of each step, 512 + 6 in SAVN); a temporal conv net reads them with the
+window's *steps as channels* and the feature axis as the sequence axis
+(``TemporalConvNet(num_steps, [10, 1], kernel_size=2)`` on a
+``[1, num_steps, features]`` input), and the loss is the L2 norm of its
+``[1, features]`` output. SAVN's TCN differs from the TCN it was modified
+from (locuslab/TCN): no weight norm, no dropout, no residual connection;
+each block is ``conv1 -> chomp -> leaky_relu``; each block's second conv
+(``ll_conv2``) is built but never used, and so are ``ll_key`` and
+``ll_linear``. They are kept here as parameters, under SAVN's own names, so
+that SAVN's checkpoints load key for key (``ll_key.weight``,
+``ll_tc.ll_temporal_block0.ll_conv1.weight``, ...); they get no gradient.
+Their initialisation is PyTorch's default, as in SAVN (its ``weights_init``
+runs before the ``ll_`` layers exist and ``TemporalBlock.init_weights`` is
+never called).
+
+What SAVN adapts (``SGD_step``): every parameter with a gradient whose name
+contains neither ``"ll"`` nor ``"exclude"``: the learned loss is never
+adapted; the critic gets no gradient from the learned loss (it reads neither
+``h`` nor the probabilities' path), so it stays too. The RLModule passes
+the policy's parameters (encoder, LSTM, policy head) to :func:`inner_step`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+ParamDict = dict[str, torch.Tensor]
+
+
+class _TemporalBlock(nn.Module):
+    """SAVN's block: a dilated causal conv (``ll_conv1``), chomped, leaky ReLU.
+
+    ``ll_conv2`` mirrors SAVN's unused second conv (its checkpoints carry it).
+    """
+
+    def __init__(self, n_inputs: int, n_outputs: int, kernel_size: int, dilation: int):
+        super().__init__()
+        self.padding = (kernel_size - 1) * dilation
+        self.ll_conv1 = nn.Conv1d(
+            n_inputs, n_outputs, kernel_size, padding=self.padding, dilation=dilation
+        )
+        self.ll_conv2 = nn.Conv1d(
+            n_outputs, n_outputs, kernel_size, padding=self.padding, dilation=dilation
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.ll_conv1(x)
+        # Chomp: drop the right padding, so that output i reads inputs <= i.
+        x = x[:, :, : x.shape[-1] - self.padding]
+        return F.leaky_relu(x)
+
+
+class TemporalConvNet(nn.Module):
+    """SAVN's ``TemporalConvNet(num_inputs, num_channels, kernel_size)``: block i has dilation 2**i."""
+
+    def __init__(self, num_inputs: int, num_channels: Sequence[int], kernel_size: int = 2):
+        super().__init__()
+        self.num_levels = len(num_channels)
+        for i, out_channels in enumerate(num_channels):
+            in_channels = num_inputs if i == 0 else num_channels[i - 1]
+            # SAVN's attribute names (ll_temporal_block0, ...), so its state dict loads.
+            setattr(
+                self,
+                f"ll_temporal_block{i}",
+                _TemporalBlock(in_channels, out_channels, kernel_size, dilation=2**i),
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i in range(self.num_levels):
+            x = getattr(self, f"ll_temporal_block{i}")(x)
+        return x
+
+
+class LearnedLoss(nn.Module):
+    """SAVN's learned interaction loss: ||TCN(window)||_2, with SAVN's parameter names.
+
+    Args:
+        num_steps: the window's length (SAVN's ``num_steps``, 6): the TCN's
+            input channels.
+        feature_size: the width of a window row, LSTM cells + actions (518).
+    """
+
+    def __init__(self, num_steps: int, feature_size: int):
+        super().__init__()
+        if num_steps < 1 or feature_size < 1:
+            raise ValueError(
+                f"LearnedLoss: num_steps {num_steps} and feature_size {feature_size} must be >= 1"
+            )
+        self.num_steps = int(num_steps)
+        self.feature_size = int(feature_size)
+        # Unused by SAVN's loss; kept so SAVN's checkpoints load key for key.
+        self.ll_key = nn.Linear(feature_size, feature_size)
+        self.ll_linear = nn.Linear(feature_size, feature_size)
+        self.ll_tc = TemporalConvNet(num_steps, [10, 1], kernel_size=2)
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        """``windows`` [num_steps, features] or [N, num_steps, features] -> loss [] or [N]."""
+        single = windows.dim() == 2
+        x = windows.unsqueeze(0) if single else windows
+        if tuple(x.shape[1:]) != (self.num_steps, self.feature_size):
+            raise ValueError(
+                f"LearnedLoss: a window must be [{self.num_steps}, {self.feature_size}] "
+                f"(steps, features), got {tuple(windows.shape)}"
+            )
+        out = self.ll_tc(x).squeeze(1)  # [N, features]: the last block has one channel
+        loss = out.pow(2).sum(-1).sqrt()
+        return loss[0] if single else loss
+
+
+def interaction_loss(
+    learned_loss: LearnedLoss, hidden: torch.Tensor, action_probs: torch.Tensor
+) -> torch.Tensor:
+    """The learned loss of one window: rows ``[h_t, probs_t]`` of its steps ([W, H] and [W, A])."""
+    return learned_loss(torch.cat([hidden, action_probs], dim=-1))
+
+
+def sgd_step(
+    params: Mapping[str, torch.Tensor], grads: Sequence[torch.Tensor | None], lr: float
+) -> ParamDict:
+    """``{name: p - lr * g}`` in ``params``' order; a parameter without gradient (None) stays."""
+    grads = list(grads)
+    if len(grads) != len(params):
+        raise ValueError(f"sgd_step: {len(params)} parameters but {len(grads)} gradients")
+    return {
+        name: p if g is None else p - lr * g for (name, p), g in zip(params.items(), grads)
+    }
+
+
+def inner_step(
+    loss: torch.Tensor, params: Mapping[str, torch.Tensor], lr: float, *, create_graph: bool
+) -> ParamDict:
+    """One SGD step of ``params`` on ``loss`` (SAVN's inner step), without touching any module.
+
+    ``loss`` must have been computed from ``params`` (e.g. by
+    ``torch.func.functional_call(module, params, ...)``). With
+    ``create_graph=True`` the new parameters are differentiable functions of
+    the old ones and of whatever ``loss`` read (the learned loss's weights):
+    the meta-gradient flows through the step. Parameters ``loss`` does not
+    reach keep their tensor (SAVN's ``allow_unused``).
+    """
+    grads = torch.autograd.grad(
+        loss, list(params.values()), create_graph=create_graph, allow_unused=True
+    )
+    return sgd_step(params, grads, lr)
