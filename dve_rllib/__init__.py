@@ -5,7 +5,7 @@ Importing the package imports neither Ray nor RLlib: the maths
 options table (``dve_rllib.options``), the envs and the variants table stay
 plain Python/torch. The RLlib parts load when first used (``from dve_rllib
 import DVEPPOConfig``). Nothing registers on import: :func:`register` is the
-one entry that names ``"DVEPPO"``, ``"DVEIMPALA"``, ``"procgen"``,
+one entry that names ``"DVEPPO"``, ``"DVEIMPALA"``, ``"SAVN"``, ``"procgen"``,
 ``"dve_testbed"`` and ``"navigation"`` in Tune's registry, so that a script
 can use those names in Tune or in ``.environment(...)``. The ``rllib``
 command calls it itself before it reads ``run:`` and ``env:`` of an
@@ -16,7 +16,16 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["DVEIMPALA", "DVEIMPALAConfig", "DVEPPO", "DVEPPOConfig", "PPO2Config", "register"]
+__all__ = [
+    "DVEIMPALA",
+    "DVEIMPALAConfig",
+    "DVEPPO",
+    "DVEPPOConfig",
+    "PPO2Config",
+    "SAVN",
+    "SAVNConfig",
+    "register",
+]
 __version__ = "0.1.0"
 
 
@@ -24,7 +33,7 @@ def register() -> None:
     """Registers the envs and algorithms with Ray Tune's registry, for this driver process.
 
     Names: envs ``"procgen"``, ``"dve_testbed"`` and ``"navigation"``,
-    algorithms ``"DVEPPO"`` and ``"DVEIMPALA"``. Call it once in the driver
+    algorithms ``"DVEPPO"``, ``"DVEIMPALA"`` and ``"SAVN"``. Call it once in the driver
     before Tune or RLlib resolve those names (idempotent, cheap); Ray ships the
     registry to the env runners and learners of the job. Tune keeps its
     registry per Ray job, so the names are registered again after every later
@@ -41,11 +50,13 @@ def _register_names() -> None:
 
     from dve_rllib.algorithms.dve_impala import DVEIMPALA
     from dve_rllib.algorithms.dve_ppo import DVEPPO
+    from dve_rllib.algorithms.savn import SAVN
     from dve_rllib.envs import register_envs
 
     register_envs()
     register_trainable("DVEPPO", DVEPPO)
     register_trainable("DVEIMPALA", DVEIMPALA)
+    register_trainable("SAVN", SAVN)
 
 
 def _register_names_for_this_job() -> None:
@@ -57,7 +68,7 @@ def _register_names_for_this_job() -> None:
 
 def __getattr__(name: str) -> Any:
     # The algorithm imports RLlib; load it only when asked for.
-    if name in ("DVEIMPALA", "DVEIMPALAConfig", "DVEPPO", "DVEPPOConfig", "PPO2Config"):
+    if name in __all__ and name != "register":
         from dve_rllib import algorithms
 
         return getattr(algorithms, name)

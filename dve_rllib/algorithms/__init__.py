@@ -11,9 +11,11 @@ Files, by what they hold:
   learner side of L_CC; ``phase_timers.py``: the learner's phase timers.
 - ``dve_ppo.py``, ``dve_impala.py``, ``dve_learners.py``: DVEPPO and
   DVEIMPALA, their configs and learners.
+- ``savn.py``: SAVN (Wortsman et al. 2019) on DVEIMPALA: its module adapts the
+  policy inside every episode (``dve_rllib.models.savn_module``).
 
 Importing registers nothing: call :func:`dve_rllib.register` to name
-``"DVEPPO"``, ``"DVEIMPALA"`` or the project's envs in Tune or in
+``"DVEPPO"``, ``"DVEIMPALA"``, ``"SAVN"`` or the project's envs in Tune or in
 ``.environment(...)``.
 """
 
@@ -21,6 +23,7 @@ from dve_rllib.algorithms.cc_schedule import SCHEDULES, CCSchedule, PlateauRule
 from dve_rllib.algorithms.dve_impala import DVEIMPALA, DVEIMPALAConfig
 from dve_rllib.algorithms.dve_ppo import DVEPPO, DVEPPOConfig
 from dve_rllib.algorithms.ppo2 import PPO2Config
+from dve_rllib.algorithms.savn import SAVN, SAVNConfig
 
 __all__ = [
     "DVEIMPALA",
@@ -28,6 +31,8 @@ __all__ = [
     "DVEPPO",
     "DVEPPOConfig",
     "PPO2Config",
+    "SAVN",
+    "SAVNConfig",
     "CCSchedule",
     "PlateauRule",
     "SCHEDULES",

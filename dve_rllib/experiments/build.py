@@ -51,7 +51,7 @@ DEFAULT_MODE = "max"
 SCHEDULER_ALIASES = {"asha": "async_hyperband"}
 
 #: What `dve_rllib.register()` adds to Tune's registry, for suggestions (tested).
-DVE_ALGORITHMS = ("DVEPPO", "DVEIMPALA")
+DVE_ALGORITHMS = ("DVEPPO", "DVEIMPALA", "SAVN")
 DVE_ENVS = ("procgen", "dve_testbed")
 
 
