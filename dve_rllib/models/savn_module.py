@@ -275,20 +275,27 @@ class SAVNRLModule(ActorCriticRLModule):
         # Steps the env runner acted on (IMPALA's appended bootstrap step has mask False).
         acted = lengths if mask is None else [int(n) for n in mask.sum(dim=1)]
 
+        # Under no_grad (an evaluation of the train forward) the inner steps
+        # still need autograd, but no graph for a meta-gradient.
+        meta_gradient = torch.is_grad_enabled()
         was_training = self.training
         self.eval()  # no dropout: the replay must rebuild the runner's windows exactly
         try:
-            rows = [
-                self._replay(
-                    {k: v[row : row + 1, : lengths[row]] for k, v in obs.items()},
-                    {k: v[row : row + 1] for k, v in state_in.items()},
-                    acted[row],
-                )
-                for row in range(num_rows)
-            ]
+            with torch.enable_grad():
+                rows = [
+                    self._replay(
+                        {k: v[row : row + 1, : lengths[row]] for k, v in obs.items()},
+                        {k: v[row : row + 1] for k, v in state_in.items()},
+                        acted[row],
+                        meta_gradient,
+                    )
+                    for row in range(num_rows)
+                ]
         finally:
             if was_training:
                 self.train()
+        if not meta_gradient:
+            rows = [tuple(x.detach() for x in r) for r in rows]
         features, latent, logits = (
             torch.cat([_pad_time(r[i], seq_len) for r in rows]) for i in range(3)
         )
@@ -301,7 +308,13 @@ class SAVNRLModule(ActorCriticRLModule):
             DVEColumns.MU: mu,
         }
 
-    def _replay(self, obs: dict[str, torch.Tensor], state: dict[str, torch.Tensor], acted: int):
+    def _replay(
+        self,
+        obs: dict[str, torch.Tensor],
+        state: dict[str, torch.Tensor],
+        acted: int,
+        meta_gradient: bool = True,
+    ):
         """One episode ([1, L] obs from its start): its segments, with differentiable inner steps."""
         length = obs["target"].shape[1]
         # The module's own parameters: the meta-gradient reaches them through every step.
@@ -317,7 +330,9 @@ class SAVNRLModule(ActorCriticRLModule):
             features, latent, logits, state = self.run_segment(params, segment)
             pieces.append((features, latent, logits))
             if adapting and end == (num_inner + 1) * self._window_steps and end < acted:
-                params = self.inner_step(params, latent[0], logits[0], create_graph=True)
+                params = self.inner_step(
+                    params, latent[0], logits[0], create_graph=meta_gradient
+                )
                 num_inner += 1
             elif adapting:
                 num_inner = self._max_inner_steps  # the episode ended inside the window
