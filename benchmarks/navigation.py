@@ -11,11 +11,24 @@ Three measurements, in one process:
   with 1 and 2 env runners on a loopback Ray head, env steps sampled per
   second over the timed iterations (the first ones build scenes and warm up).
 
+With ``--savn``, SAVN against the non-adaptive agent on the same settings
+(both sample complete episodes, ``max_seq_len`` above the 30-step limit,
+SAVN's adaptation options at their defaults):
+
+- ``savn_train`` / ``dveimpala_train``: training env steps/s of SAVN and of
+  DVEIMPALA (scalar critic, the paper's SAVN and A3C rows), 2 env runners;
+- ``episode_cost``: per episode, in this process (one local env runner, one
+  local learner): the env runner's sampling time, the learner's time for the
+  forward pass, loss and backward, and the bytes the autograd graph saves
+  for the backward (the learner's extra memory: SAVN's replay keeps the
+  graph of every inner step).
+
 Env rates are medians over repeats of ``--env-steps`` random steps; training
 rates the median of (env steps / wall time) over timed iterations.
 
     python benchmarks/navigation.py                      # all, JSON to benchmarks/out/
     python benchmarks/navigation.py --skip-training      # the backends only
+    python benchmarks/navigation.py --savn --skip-backends --skip-training   # SAVN's cost only
 """
 
 from __future__ import annotations
@@ -64,30 +77,55 @@ def env_steps_per_second(env_config: dict, steps: int, repeats: int, seed: int =
     return {"env_steps_per_second": statistics.median(rates), "repeats": rates}
 
 
-def training_steps_per_second(num_env_runners: int, iterations: int, warmup: int) -> dict:
-    """Median env steps sampled per second of DVEIMPALA over the timed iterations."""
-    from dve_rllib import DVEIMPALAConfig
+TRAIN_ENV = {
+    "backend": "miniworld",
+    **FRAME,
+    "scenes": SCENES,
+    "room_types": ["kitchen"],
+    "targets": ["Fridge"],
+}
+#: SAVN's learner replays whole episodes: one sequence holds the 30 steps + IMPALA's bootstrap.
+SAVN_MODEL = {**MODEL, "max_seq_len": 32}
 
-    env_config = {
-        "backend": "miniworld",
-        **FRAME,
-        "scenes": SCENES,
-        "room_types": ["kitchen"],
-        "targets": ["Fridge"],
-    }
+
+def impala_config(algorithm: str, num_env_runners: int, num_envs: int = 4):
+    """DVEIMPALA (DVE critic, L_CC on), or for the SAVN comparison SAVN / DVEIMPALA alike.
+
+    ``algorithm``: "DVEIMPALA" (the project's navigation setting), or
+    "SAVN" and "DVEIMPALA-complete": the SAVN and A3C rows (scalar critic) on
+    the same settings, complete episodes in sequences of 32 steps.
+    """
+    from dve_rllib import DVEIMPALAConfig
+    from dve_rllib.algorithms.savn import SAVNConfig
+
+    config = SAVNConfig() if algorithm == "SAVN" else DVEIMPALAConfig()
     config = (
-        DVEIMPALAConfig()
-        .environment("navigation", env_config=env_config)
+        config.environment("navigation", env_config=TRAIN_ENV)
         .env_runners(
-            num_env_runners=num_env_runners, num_envs_per_env_runner=4, rollout_fragment_length=30
+            num_env_runners=num_env_runners,
+            num_envs_per_env_runner=num_envs,
+            rollout_fragment_length=30,
         )
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=120, lr=1e-3, entropy_coeff=0.01, vf_loss_coeff=0.5)
-        .rl_module(model_config=MODEL)
-        .dve(dve_value_head="dve", dve_num_heads=3, dve_cc_schedule="always")
         .reporting(min_time_s_per_iteration=5)
     )
-    algo = config.build_algo()
+    if algorithm == "DVEIMPALA":
+        return config.rl_module(model_config=MODEL).dve(
+            dve_value_head="dve", dve_num_heads=3, dve_cc_schedule="always"
+        )
+    return (
+        config.env_runners(batch_mode="complete_episodes")
+        .rl_module(model_config=SAVN_MODEL)
+        .dve(dve_value_head="scalar", dve_cc_schedule="off")
+    )
+
+
+def training_steps_per_second(
+    num_env_runners: int, iterations: int, warmup: int, algorithm: str = "DVEIMPALA"
+) -> dict:
+    """Median env steps sampled per second over the timed iterations (see :func:`impala_config`)."""
+    algo = impala_config(algorithm, num_env_runners).build_algo()
     rates = []
     try:
         previous = 0
@@ -99,27 +137,76 @@ def training_steps_per_second(num_env_runners: int, iterations: int, warmup: int
             if iteration >= warmup:
                 rates.append((lifetime - previous) / elapsed)
             previous = lifetime
-            print(f"  {num_env_runners} runner(s), iteration {iteration + 1}: {lifetime} env steps")
+            print(
+                f"  {algorithm}, {num_env_runners} runner(s), iteration {iteration + 1}: "
+                f"{lifetime} env steps"
+            )
     finally:
         algo.stop()
     return {"env_steps_per_second": statistics.median(rates), "iterations": rates}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--env-steps", type=int, default=1000)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--iterations", type=int, default=6)
-    parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--skip-training", action="store_true")
-    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "navigation.json")
-    args = parser.parse_args(argv)
+def episode_cost(algorithm: str, episodes: int, repeats: int) -> dict:
+    """Per episode: sampling seconds, learner seconds (forward, loss, backward), graph bytes.
 
+    One local env runner (4 envs) samples ``episodes`` complete episodes with
+    the learner's weights; the learner's connectors make the train batch; the
+    learner's loss is timed ``repeats`` times (median). The graph's bytes are
+    those of the tensors autograd saves for the backward pass.
+    """
+    import torch
+    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+    from dve_rllib.rllib_private import learner_connector
+
+    config = impala_config(algorithm, num_env_runners=0)
+    runner = SingleAgentEnvRunner(config=config)
+    learner = config.build_learner(env=runner.env)
+    runner.set_state({"rl_module": learner.module.get_state(inference_only=True)})
+    runner.sample(num_episodes=4)  # builds the scenes
+    start = time.perf_counter()
+    sampled = runner.sample(num_episodes=episodes)
+    sample_s = time.perf_counter() - start
+    steps = sum(len(e) for e in sampled)
+    batch = learner_connector(learner)(
+        rl_module=learner.module, batch={}, episodes=sampled, shared_data={},
+        metrics=learner.metrics,
+    )["default_policy"]  # fmt: skip
+    module = learner.module["default_policy"]
+    module_config = learner.config.get_config_for_module("default_policy")
+    saved = [0]
+
+    def pack(tensor):
+        saved[0] += tensor.numel() * tensor.element_size()
+        return tensor
+
+    times = []
+    for _ in range(repeats):
+        module.zero_grad()
+        saved[0] = 0
+        start = time.perf_counter()
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
+            loss = learner.compute_loss_for_module(
+                module_id="default_policy", config=module_config, batch=batch,
+                fwd_out=module.forward_train(batch),
+            )  # fmt: skip
+        loss.backward()
+        times.append(time.perf_counter() - start)
+    runner.stop()
+    return {
+        "episodes": len(sampled),
+        "env_steps": steps,
+        "sample_s_per_episode": sample_s / len(sampled),
+        "learner_s_per_episode": statistics.median(times) / len(sampled),
+        "graph_mb_per_episode": saved[0] / len(sampled) / 2**20,
+        "learner_repeats_s": times,
+    }
+
+
+def measure_backends(report: dict, args) -> None:
+    """The env-only rates: MiniWorld, and its export read through ``savn_offline``."""
     from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
 
-    report = {"machine": platform.platform(), "cpus": os.cpu_count(), "scenes": SCENES, **FRAME}
     miniworld = {"backend": "miniworld", **FRAME, "scenes": SCENES, "room_types": ["kitchen"]}
     print("miniworld backend ...")
     report["miniworld"] = env_steps_per_second(miniworld, args.env_steps, args.repeats)
@@ -135,7 +222,31 @@ def main(argv: list[str] | None = None) -> int:
         print("savn_offline backend ...")
         report["savn_offline"] = env_steps_per_second(offline, args.env_steps, args.repeats)
 
-    if not args.skip_training:
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--env-steps", type=int, default=1000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--iterations", type=int, default=6)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--skip-training", action="store_true")
+    parser.add_argument("--skip-backends", action="store_true", help="no env-only measurements")
+    parser.add_argument(
+        "--savn", action="store_true", help="also SAVN against DVEIMPALA on the same settings"
+    )
+    parser.add_argument("--episodes", type=int, default=16, help="episodes of --savn's cost")
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "navigation.json")
+    args = parser.parse_args(argv)
+
+    report = {"machine": platform.platform(), "cpus": os.cpu_count(), "scenes": SCENES, **FRAME}
+    if not args.skip_backends:
+        measure_backends(report, args)
+    training = [] if args.skip_training else [(f"train_{n}", "DVEIMPALA", n) for n in (1, 2)]
+    if args.savn:
+        training += [("dveimpala_train", "DVEIMPALA-complete", 2), ("savn_train", "SAVN", 2)]
+    if training:
         import ray
 
         import dve_rllib
@@ -143,26 +254,43 @@ def main(argv: list[str] | None = None) -> int:
 
         head = start_local_head(num_cpus=2)
         try:
-            for runners in (1, 2):
+            for key, algorithm, runners in training:
                 # A fresh driver per setting: nothing of the first run stays in the second.
                 ray.init(address=head.address, log_to_driver=False)
                 try:
                     dve_rllib.register()
-                    print(f"DVEIMPALA training, {runners} env runner(s) ...")
-                    report[f"train_{runners}"] = training_steps_per_second(
-                        runners, args.iterations, args.warmup
+                    print(f"{algorithm} training, {runners} env runner(s) ...")
+                    report[key] = training_steps_per_second(
+                        runners, args.iterations, args.warmup, algorithm
                     )
                 finally:
                     ray.shutdown()
         finally:
             head.stop()
+    if args.savn:
+        import dve_rllib
+
+        dve_rllib.register()
+        for algorithm in ("DVEIMPALA-complete", "SAVN"):
+            print(f"{algorithm}: cost per episode ...")
+            report[f"episode_cost_{algorithm}"] = episode_cost(
+                algorithm, args.episodes, args.repeats
+            )
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))
     print("\nmeasurement               env steps/s (median)")
-    for key in ("miniworld", "savn_offline", "train_1", "train_2"):
+    for key in ("miniworld", "savn_offline", "train_1", "train_2", "dveimpala_train", "savn_train"):
         if key in report:
             print(f"{key:<25} {report[key]['env_steps_per_second']:>10.1f}")
+    for algorithm in ("DVEIMPALA-complete", "SAVN"):
+        cost = report.get(f"episode_cost_{algorithm}")
+        if cost:
+            print(
+                f"{algorithm:<19} per episode: sampling {cost['sample_s_per_episode']:.3f} s, "
+                f"learner {cost['learner_s_per_episode']:.3f} s, "
+                f"graph {cost['graph_mb_per_episode']:.1f} MB"
+            )
     print(f"written: {args.out}")
     return 0
 

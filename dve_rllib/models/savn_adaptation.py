@@ -138,7 +138,8 @@ def sgd_step(
     if len(grads) != len(params):
         raise ValueError(f"sgd_step: {len(params)} parameters but {len(grads)} gradients")
     return {
-        name: p if g is None else p - lr * g for (name, p), g in zip(params.items(), grads)
+        name: p if g is None else p - lr * g
+        for (name, p), g in zip(params.items(), grads, strict=True)
     }
 
 

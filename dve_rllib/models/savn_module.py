@@ -204,7 +204,9 @@ class SAVNRLModule(ActorCriticRLModule):
                 with torch.enable_grad():
                     latent = torch.stack([h for h, _ in adaptation.window])
                     step_logits = torch.stack([lg for _, lg in adaptation.window])
-                    new = self.inner_step(adaptation.params, latent, step_logits, create_graph=False)
+                    new = self.inner_step(
+                        adaptation.params, latent, step_logits, create_graph=False
+                    )
                 adaptation.params = {n: p.detach().requires_grad_() for n, p in new.items()}
                 adaptation.num_inner_steps += 1
                 adaptation.window, adaptation.state = [], None
@@ -326,13 +328,14 @@ class SAVNRLModule(ActorCriticRLModule):
             # so that the meta-gradient's path is the one tested against DVEIMPALA.
             adapting = num_inner < self._max_inner_steps
             end = min((num_inner + 1) * self._window_steps, length) if adapting else length
-            segment = {Columns.OBS: {k: v[:, start:end] for k, v in obs.items()}, Columns.STATE_IN: state}
+            segment = {
+                Columns.OBS: {k: v[:, start:end] for k, v in obs.items()},
+                Columns.STATE_IN: state,
+            }
             features, latent, logits, state = self.run_segment(params, segment)
             pieces.append((features, latent, logits))
             if adapting and end == (num_inner + 1) * self._window_steps and end < acted:
-                params = self.inner_step(
-                    params, latent[0], logits[0], create_graph=meta_gradient
-                )
+                params = self.inner_step(params, latent[0], logits[0], create_graph=meta_gradient)
                 num_inner += 1
             elif adapting:
                 num_inner = self._max_inner_steps  # the episode ended inside the window

@@ -47,8 +47,9 @@ def savn_config(env_config: dict, value_head: str, **model_config) -> SAVNConfig
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=32, lr=1e-3)
         # The learner replays whole episodes: max_seq_len above the step limit + 1.
-        .rl_module(model_config={**TINY_NAV_MODEL, "max_seq_len": MAX_EPISODE_STEPS + 4,
-                                 **model_config})  # fmt: skip
+        .rl_module(
+            model_config={**TINY_NAV_MODEL, "max_seq_len": MAX_EPISODE_STEPS + 4, **model_config}
+        )
         # A large inner step, so that one update visibly moves the learned loss.
         .savn(savn_inner_lr=0.5, savn_window_steps=3, savn_max_inner_steps=2)
         .dve(

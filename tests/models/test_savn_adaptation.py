@@ -100,9 +100,7 @@ def test_learned_loss_is_the_norm_of_savns_causal_tcn_over_the_window():
     batch = torch.stack([window, 2 * window])
     torch.testing.assert_close(loss_net(batch)[0], expected)
     # interaction_loss reads the rows [h_t, probs_t].
-    torch.testing.assert_close(
-        interaction_loss(loss_net, window[:, :3], window[:, 3:]), expected
-    )
+    torch.testing.assert_close(interaction_loss(loss_net, window[:, :3], window[:, 3:]), expected)
 
 
 def test_learned_loss_has_savns_parameter_names_and_shapes():
@@ -127,7 +125,9 @@ def test_learned_loss_has_savns_parameter_names_and_shapes():
 
 def test_learned_loss_refuses_a_window_of_another_shape():
     loss_net = LearnedLoss(num_steps=6, feature_size=8)
-    with pytest.raises(ValueError, match=r"a window must be \[6, 8\] \(steps, features\), got \(5, 8\)"):
+    with pytest.raises(
+        ValueError, match=r"a window must be \[6, 8\] \(steps, features\), got \(5, 8\)"
+    ):
         loss_net(torch.zeros(5, 8))
     with pytest.raises(ValueError, match="num_steps 0"):
         LearnedLoss(num_steps=0, feature_size=8)
@@ -151,9 +151,7 @@ def _meta_objective(policy, loss_net, theta0, phi, windows, x_outer, lr):
     params = dict(theta0)
     for x in windows:
         h, logits = functional_call(policy, params, (x,))
-        inner = functional_call(
-            loss_net, phi, (torch.cat([h, torch.softmax(logits, -1)], -1),)
-        )
+        inner = functional_call(loss_net, phi, (torch.cat([h, torch.softmax(logits, -1)], -1),))
         params = inner_step(inner, params, lr, create_graph=True)
     _, logits = functional_call(policy, params, (x_outer,))
     return torch.log_softmax(logits, -1)[:, 0].sum()
@@ -173,7 +171,7 @@ def test_meta_gradient_matches_finite_differences():
 
     objective = _meta_objective(policy, loss_net, theta0, phi, windows, x_outer, lr)
     leaves = {**{f"theta.{n}": p for n, p in theta0.items()}, **{f"phi.{n}": phi[n] for n in used}}
-    grads = dict(zip(leaves, torch.autograd.grad(objective, list(leaves.values()))))
+    grads = dict(zip(leaves, torch.autograd.grad(objective, list(leaves.values())), strict=True))
     assert any(float(g.abs().max()) > 1e-4 for n, g in grads.items() if n.startswith("phi."))
 
     eps = 1e-6

@@ -107,7 +107,8 @@ def test_learner_replay_rebuilds_the_env_runners_logits_and_adaptation_changes_t
     with torch.no_grad():
         out = module.forward_train(batch)
     logits = out[Columns.ACTION_DIST_INPUTS]
-    logp = torch.log_softmax(logits, -1).gather(-1, batch[Columns.ACTIONS].long()[..., None])[..., 0]
+    actions = batch[Columns.ACTIONS].long()[..., None]
+    logp = torch.log_softmax(logits, -1).gather(-1, actions)[..., 0]
     # The importance ratios start at 1: the behaviour log-probabilities are the replay's.
     torch.testing.assert_close(logp[mask], batch[Columns.ACTION_LOGP][mask], atol=1e-5, rtol=0)
     torch.testing.assert_close(
@@ -156,7 +157,9 @@ def test_with_inner_lr_zero_the_loss_and_gradients_are_dveimpalas(tiny, value_he
         )
         loss.backward()
         losses.append(loss.detach())
-        grads.append({n: p.grad.clone() for n, p in module.named_parameters() if p.grad is not None})
+        grads.append(
+            {n: p.grad.clone() for n, p in module.named_parameters() if p.grad is not None}
+        )
     torch.testing.assert_close(losses[0], losses[1], atol=1e-6, rtol=1e-6)
     savn_grads, impala_grads = grads
     assert set(impala_grads) <= set(savn_grads)
