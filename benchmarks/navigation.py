@@ -17,11 +17,11 @@ SAVN's adaptation options at their defaults):
 
 - ``savn_train`` / ``dveimpala_train``: training env steps/s of SAVN and of
   DVEIMPALA (scalar critic, the paper's SAVN and A3C rows), 2 env runners;
-- ``episode_cost``: per episode, in this process (one local env runner, one
-  local learner): the env runner's sampling time, the learner's time for the
-  forward pass, loss and backward, and the bytes the autograd graph saves
-  for the backward (the learner's extra memory: SAVN's replay keeps the
-  graph of every inner step).
+- ``episode_cost``: in this process (local env runners, local learners):
+  each env runner's sampling time per env step, and on the same episodes
+  (SAVN's) each learner's time for the forward pass, loss and backward and
+  the bytes its autograd graph saves for the backward (SAVN's replay keeps
+  the graph of every inner step).
 
 Env rates are medians over repeats of ``--env-steps`` random steps; training
 rates the median of (env steps / wall time) over timed iterations.
@@ -34,6 +34,7 @@ rates the median of (env steps / wall time) over timed iterations.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -146,61 +147,79 @@ def training_steps_per_second(
     return {"env_steps_per_second": statistics.median(rates), "iterations": rates}
 
 
-def episode_cost(algorithm: str, episodes: int, repeats: int) -> dict:
-    """Per episode: sampling seconds, learner seconds (forward, loss, backward), graph bytes.
+def episode_costs(episodes: int, repeats: int) -> dict:
+    """SAVN and DVEIMPALA per episode and env step: sampling, learner time, graph bytes.
 
-    One local env runner (4 envs) samples ``episodes`` complete episodes with
-    the learner's weights; the learner's connectors make the train batch; the
-    learner's loss is timed ``repeats`` times (median). The graph's bytes are
-    those of the tensors autograd saves for the backward pass.
+    In this process: each algorithm's local env runner (4 envs) samples
+    ``episodes`` complete episodes with its learner's weights (timed). Both
+    learners then take the same episodes, SAVN's (their recurrent state holds
+    SAVN's step counter too, which DVEIMPALA's module does not read), through
+    their connectors, and their loss's forward and backward are timed
+    ``repeats`` times (median). The graph's bytes are those of the tensors
+    autograd saves for the backward pass (the learner's memory beyond weights).
     """
     import torch
     from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
     from dve_rllib.rllib_private import learner_connector
 
-    config = impala_config(algorithm, num_env_runners=0)
-    runner = SingleAgentEnvRunner(config=config)
-    learner = config.build_learner(env=runner.env)
-    runner.set_state({"rl_module": learner.module.get_state(inference_only=True)})
-    runner.sample(num_episodes=4)  # builds the scenes
-    start = time.perf_counter()
-    sampled = runner.sample(num_episodes=episodes)
-    sample_s = time.perf_counter() - start
-    steps = sum(len(e) for e in sampled)
-    batch = learner_connector(learner)(
-        rl_module=learner.module, batch={}, episodes=sampled, shared_data={},
-        metrics=learner.metrics,
-    )["default_policy"]  # fmt: skip
-    module = learner.module["default_policy"]
-    module_config = learner.config.get_config_for_module("default_policy")
+    built, report = {}, {}
+    for algorithm in ("DVEIMPALA-complete", "SAVN"):
+        config = impala_config(algorithm, num_env_runners=0)
+        runner = SingleAgentEnvRunner(config=config)
+        learner = config.build_learner(env=runner.env)
+        runner.set_state({"rl_module": learner.module.get_state(inference_only=True)})
+        runner.sample(num_episodes=4)  # builds the scenes
+        start = time.perf_counter()
+        sampled = runner.sample(num_episodes=episodes)
+        sample_s = time.perf_counter() - start
+        steps = sum(len(e) for e in sampled)
+        report[algorithm] = {
+            "sampled_episodes": len(sampled),
+            "sampled_env_steps": steps,
+            "sample_ms_per_env_step": 1000 * sample_s / steps,
+        }
+        built[algorithm] = (learner, sampled)
+        runner.stop()
+
+    episodes_in = built["SAVN"][1]
+    steps = sum(len(e) for e in episodes_in)
     saved = [0]
 
     def pack(tensor):
         saved[0] += tensor.numel() * tensor.element_size()
         return tensor
 
-    times = []
-    for _ in range(repeats):
-        module.zero_grad()
-        saved[0] = 0
-        start = time.perf_counter()
-        with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
-            loss = learner.compute_loss_for_module(
-                module_id="default_policy", config=module_config, batch=batch,
-                fwd_out=module.forward_train(batch),
-            )  # fmt: skip
-        loss.backward()
-        times.append(time.perf_counter() - start)
-    runner.stop()
-    return {
-        "episodes": len(sampled),
-        "env_steps": steps,
-        "sample_s_per_episode": sample_s / len(sampled),
-        "learner_s_per_episode": statistics.median(times) / len(sampled),
-        "graph_mb_per_episode": saved[0] / len(sampled) / 2**20,
-        "learner_repeats_s": times,
-    }
+    for algorithm, (learner, _) in built.items():
+        batch = learner_connector(learner)(
+            rl_module=learner.module, batch={}, episodes=copy.deepcopy(episodes_in),
+            shared_data={}, metrics=learner.metrics,
+        )["default_policy"]  # fmt: skip
+        module = learner.module["default_policy"]
+        module_config = learner.config.get_config_for_module("default_policy")
+        times = []
+        for _ in range(repeats):
+            module.zero_grad()
+            saved[0] = 0
+            start = time.perf_counter()
+            with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
+                loss = learner.compute_loss_for_module(
+                    module_id="default_policy", config=module_config, batch=batch,
+                    fwd_out=module.forward_train(batch),
+                )  # fmt: skip
+            loss.backward()
+            times.append(time.perf_counter() - start)
+        report[algorithm].update(
+            {
+                "learner_episodes": len(episodes_in),
+                "learner_env_steps": steps,
+                "learner_s_per_episode": statistics.median(times) / len(episodes_in),
+                "learner_ms_per_env_step": 1000 * statistics.median(times) / steps,
+                "graph_mb_per_episode": saved[0] / len(episodes_in) / 2**20,
+                "learner_repeats_s": times,
+            }
+        )
+    return report
 
 
 def measure_backends(report: dict, args) -> None:
@@ -271,11 +290,8 @@ def main(argv: list[str] | None = None) -> int:
         import dve_rllib
 
         dve_rllib.register()
-        for algorithm in ("DVEIMPALA-complete", "SAVN"):
-            print(f"{algorithm}: cost per episode ...")
-            report[f"episode_cost_{algorithm}"] = episode_cost(
-                algorithm, args.episodes, args.repeats
-            )
+        print("SAVN and DVEIMPALA: cost per episode ...")
+        report["episode_cost"] = episode_costs(args.episodes, args.repeats)
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))
@@ -283,14 +299,12 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("miniworld", "savn_offline", "train_1", "train_2", "dveimpala_train", "savn_train"):
         if key in report:
             print(f"{key:<25} {report[key]['env_steps_per_second']:>10.1f}")
-    for algorithm in ("DVEIMPALA-complete", "SAVN"):
-        cost = report.get(f"episode_cost_{algorithm}")
-        if cost:
-            print(
-                f"{algorithm:<19} per episode: sampling {cost['sample_s_per_episode']:.3f} s, "
-                f"learner {cost['learner_s_per_episode']:.3f} s, "
-                f"graph {cost['graph_mb_per_episode']:.1f} MB"
-            )
+    for algorithm, cost in report.get("episode_cost", {}).items():
+        print(
+            f"{algorithm:<19} sampling {cost['sample_ms_per_env_step']:.1f} ms/env step; "
+            f"learner {cost['learner_ms_per_env_step']:.1f} ms/env step, "
+            f"graph {cost['graph_mb_per_episode']:.1f} MB/episode"
+        )
     print(f"written: {args.out}")
     return 0
 
