@@ -94,12 +94,16 @@ def impala_config(algorithm: str, num_env_runners: int, num_envs: int = 4):
 
     ``algorithm``: "DVEIMPALA" (the project's navigation setting), or
     "SAVN" and "DVEIMPALA-complete": the SAVN and A3C rows (scalar critic) on
-    the same settings, complete episodes in sequences of 32 steps.
+    the same settings, complete episodes in sequences of 32 steps;
+    "SAVN-no-inner-steps" is SAVN's code path without inner steps (what
+    the adaptation itself costs).
     """
     from dve_rllib import DVEIMPALAConfig
     from dve_rllib.algorithms.savn import SAVNConfig
 
-    config = SAVNConfig() if algorithm == "SAVN" else DVEIMPALAConfig()
+    config = SAVNConfig() if algorithm.startswith("SAVN") else DVEIMPALAConfig()
+    if algorithm == "SAVN-no-inner-steps":
+        config = config.savn(savn_max_inner_steps=0)
     config = (
         config.environment("navigation", env_config=TRAIN_ENV)
         .env_runners(
@@ -148,13 +152,13 @@ def training_steps_per_second(
 
 
 def episode_costs(episodes: int, repeats: int) -> dict:
-    """SAVN and DVEIMPALA per episode and env step: sampling, learner time, graph bytes.
+    """SAVN, SAVN without inner steps and DVEIMPALA per env step: sampling, learner, graph bytes.
 
     In this process: each algorithm's local env runner (4 envs) samples
     ``episodes`` complete episodes with its learner's weights (timed). Both
-    learners then take the same episodes, SAVN's (their recurrent state holds
-    SAVN's step counter too, which DVEIMPALA's module does not read), through
-    their connectors, and their loss's forward and backward are timed
+    learners then take the same episodes, SAVN's, as one train batch from SAVN's connectors
+    (its recurrent state holds SAVN's step counter too, which DVEIMPALA's
+    module does not read), and their loss's forward and backward are timed
     ``repeats`` times (median). The graph's bytes are those of the tensors
     autograd saves for the backward pass (the learner's memory beyond weights).
     """
@@ -164,7 +168,7 @@ def episode_costs(episodes: int, repeats: int) -> dict:
     from dve_rllib.rllib_private import learner_connector
 
     built, report = {}, {}
-    for algorithm in ("DVEIMPALA-complete", "SAVN"):
+    for algorithm in ("DVEIMPALA-complete", "SAVN-no-inner-steps", "SAVN"):
         config = impala_config(algorithm, num_env_runners=0)
         runner = SingleAgentEnvRunner(config=config)
         learner = config.build_learner(env=runner.env)
@@ -184,6 +188,13 @@ def episode_costs(episodes: int, repeats: int) -> dict:
 
     episodes_in = built["SAVN"][1]
     steps = sum(len(e) for e in episodes_in)
+    # One train batch, from SAVN's connectors: DVEIMPALA's module reads h, c and
+    # prev_probs of its state and ignores SAVN's step counter.
+    savn_learner = built["SAVN"][0]
+    batch = learner_connector(savn_learner)(
+        rl_module=savn_learner.module, batch={}, episodes=copy.deepcopy(episodes_in),
+        shared_data={}, metrics=savn_learner.metrics,
+    )["default_policy"]  # fmt: skip
     saved = [0]
 
     def pack(tensor):
@@ -191,10 +202,6 @@ def episode_costs(episodes: int, repeats: int) -> dict:
         return tensor
 
     for algorithm, (learner, _) in built.items():
-        batch = learner_connector(learner)(
-            rl_module=learner.module, batch={}, episodes=copy.deepcopy(episodes_in),
-            shared_data={}, metrics=learner.metrics,
-        )["default_policy"]  # fmt: skip
         module = learner.module["default_policy"]
         module_config = learner.config.get_config_for_module("default_policy")
         times = []
@@ -220,6 +227,11 @@ def episode_costs(episodes: int, repeats: int) -> dict:
             }
         )
     return report
+
+
+def write(report: dict, out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
 
 
 def measure_backends(report: dict, args) -> None:
@@ -282,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                     report[key] = training_steps_per_second(
                         runners, args.iterations, args.warmup, algorithm
                     )
+                    write(report, args.out)  # what is measured stays if a later part fails
                 finally:
                     ray.shutdown()
         finally:
@@ -293,8 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         print("SAVN and DVEIMPALA: cost per episode ...")
         report["episode_cost"] = episode_costs(args.episodes, args.repeats)
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2))
+    write(report, args.out)
     print("\nmeasurement               env steps/s (median)")
     for key in ("miniworld", "savn_offline", "train_1", "train_2", "dveimpala_train", "savn_train"):
         if key in report:

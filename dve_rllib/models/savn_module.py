@@ -34,7 +34,14 @@ Where the pieces run:
   and the learned loss (the meta-gradient). The bootstrap timestep that
   IMPALA's learner appends (``LOSS_MASK`` False) is replayed with the last
   parameters and never triggers an inner step: the env runner never acted
-  there.
+  there. Under ``torch.no_grad`` the replay still takes the inner steps
+  (they need a gradient) but keeps no graph for a meta-gradient.
+
+Cost: an env runner steps its rows one at a time (each with its own
+parameters) and keeps, per row, a copy of the adapted parameters and the
+open window's graph; the learner replays row by row, window by window, and
+keeps the graph of every inner step until the backward pass
+(``benchmarks/navigation.py --savn`` measures both against DVEIMPALA).
 
 Dropout: the env runners act in eval mode (RLlib), i.e. without dropout; the
 replay runs in eval mode too, so that it rebuilds the runner's inner steps
