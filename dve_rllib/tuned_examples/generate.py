@@ -453,10 +453,8 @@ NAVIGATION_SHORT_HEADER = """\
 TABLE1_SEEDS = (0, 1, 2, 3)
 #: The navigation table gives no run count; three seeds per method.
 NAVIGATION_TABLE_SEEDS = (0, 1, 2)
-#: The navigation table's methods, in the paper's row order: (file variant, experiment name).
-#: SAVN and Dynamic SAVN (algorithm "SAVN") go here when that algorithm lands:
-#: add their (label, options) to NAVIGATION_VARIANTS and their slugs below.
-NAVIGATION_TABLE_METHODS = ("a3c", "dve_a3c")
+#: The navigation table's methods (NAVIGATION_VARIANTS kinds), in the paper's row order.
+NAVIGATION_TABLE_METHODS = ("a3c", "dve_a3c", "savn", "dynamic_savn")
 
 #: The two overrides that shrink table1.yaml to minutes on 2 CPUs (all 96
 #: trials, one short iteration each with one evaluation episode on unseen
@@ -510,7 +508,9 @@ NAVIGATION_TABLE_TINY_CONFIG = {
     "model_config": {
         "cnn_channels": [8, 16],
         "lstm_cell_size": 32,
-        "max_seq_len": 16,
+        # SAVN's learner replays whole episodes: a sequence holds the longest
+        # training episode plus IMPALA's bootstrap step (for every method alike).
+        "max_seq_len": TRAIN_MAX_EPISODE_STEPS + 1,
         "nav_dropout": 0.0,
     },
     "evaluation_interval": 1,
@@ -587,8 +587,6 @@ NAVIGATION_TABLE_HEADER = """\
 # (SAVN's A3C setting, 12 env runners, model selection on val):
 #     rllib train file tuned_examples/{file} --storage-path results/navtable
 #     rllib analyze navigation-select results/navtable/navtable-* --out navtable
-# SAVN and Dynamic SAVN: their experiments join this file when the SAVN
-# algorithm lands (NAVIGATION_TABLE_METHODS in generate.py).
 # One trial needs 14 CPUs; on a Ray cluster (cluster/) add --ray-address and
 # the same file runs unchanged. On 2 CPUs, in minutes, on exported MiniWorld
 # kitchens (1 seed, 2 iterations, a small model; docs/results.md):

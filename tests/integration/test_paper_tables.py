@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.analysis.navigation_eval import pooled_name
+from dve_rllib.analysis.navigation_eval import PAPER_TABLE, pooled_name
 from dve_rllib.tuned_examples import generate
 from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANT_SLUGS
 
@@ -139,8 +139,10 @@ def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
         cluster=ray_cluster,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    names = sorted(generate.navigation_table_experiments())
-    assert sorted(p.name for p in storage.iterdir() if p.is_dir() and p.name[0] != ".") == names
+    names = list(generate.navigation_table_experiments())  # the paper's row order
+    assert sorted(p.name for p in storage.iterdir() if p.is_dir() and p.name[0] != ".") == sorted(
+        names
+    )
 
     selected = rllib(
         "analyze",
@@ -155,16 +157,20 @@ def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
     )
     assert selected.returncode == 0, selected.stderr[-3000:]
     report = json.loads((out / "navigation_select.json").read_text())
-    assert [t["agent"] for t in report["trials"]] == ["A3C", "Dynamic A3C (Sparse DVE)"]
+    # Each run is named after the paper's row its algorithm and critic make.
+    assert [pooled_name(t) for t in report["trials"]] == list(PAPER_TABLE)
     assert all(
         t["test"]["split"] == "test" and t["test"]["episodes"] == 2 for t in report["trials"]
     )
     lines = (out / "navigation_select.md").read_text().splitlines()
-    start = lines.index("| Agent | Runs | SPL (%) | Success (%) | Total Reward |")
-    rows = lines[start + 2 : start + 4]
+    start = lines.index(
+        "| Agent | Runs | SPL (%) | Success (%) | Total Reward | Paper SPL (%) "
+        "| Paper Success (%) | Paper Total Reward |"
+    )
+    rows = lines[start + 2 : start + 6]
     for row, trial in zip(rows, report["trials"], strict=True):
-        test = trial["test"]
+        test, paper = trial["test"], PAPER_TABLE[pooled_name(trial)]
         assert row == (
             f"| {pooled_name(trial)} | 1 | {100 * test['spl']:.1f} | {100 * test['success']:.1f} "
-            f"| {test['total_reward']:.3f} |"
+            f"| {test['total_reward']:.3f} | {paper[0]} | {paper[1]} | {paper[2]} |"
         )
