@@ -15,6 +15,7 @@ import yaml
 from dve_rllib import experiments
 from tests.experiments.specs import error_of, minimal
 from tests.fresh_interpreter import modules_loaded_by, top_level
+from tests.integration.small import tiny_experiment_spec
 
 TWO = textwrap.dedent(
     """\
@@ -125,34 +126,8 @@ def test_run_refuses_unknown_keyword_arguments(two: Path) -> None:
         experiments.run(two, name="first", stop_criteria={})
 
 
-# Small settings as tests/integration/test_resume.py's: the trial samples in its
-# own process (1 CPU of the session's 2), 128-step batches, a tiny CNN-LSTM.
-TINY = {
-    "tiny-api": {
-        "env": "procgen",
-        "run": "DVEPPO",
-        "stop": {"training_iteration": 1},
-        "config": {
-            "env_config": {"env_name": "coinrun", "distribution_mode": "easy", "num_levels": 10},
-            "num_env_runners": 0,
-            "num_envs_per_env_runner": 2,
-            "rollout_fragment_length": 64,
-            "gym_env_vectorize_mode": "vector_entry_point",
-            "train_batch_size_per_learner": 128,
-            "minibatch_size": 64,
-            "num_epochs": 1,
-            "model_config": {
-                "cnn_channels": [4, 8, 8],
-                "cnn_out_dim": 32,
-                "lstm_cell_size": 16,
-                "max_seq_len": 16,
-            },
-            "dve_value_head": "dve",
-            "dve_num_heads": 2,
-            "seed": 3,
-        },
-    }
-}
+# The tiny experiment of the integration tests: 1 CPU of the session's 2.
+TINY = tiny_experiment_spec("tiny-api")
 
 
 @pytest.mark.slow

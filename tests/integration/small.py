@@ -94,6 +94,54 @@ def _tiny(config, seed, env, env_config, model_config, dve_options):
     return config
 
 
+def tiny_experiment_spec(
+    name: str,
+    *,
+    run: str = "DVEPPO",
+    stop: dict | None = None,
+    checkpoint_config: dict | None = None,
+    **config: Any,
+) -> dict:
+    """One experiment of an ``rllib train file`` YAML, as a dict: tiny DVEPPO-sized settings.
+
+    The trial samples in its own process (``num_env_runners: 0``, 1 CPU of the
+    session's 2), 128-step batches, the small CNN-LSTM, a 2-head DVE critic.
+
+    Args:
+        name: the experiment's name (its directory under the storage path).
+        run: the registered algorithm.
+        stop: the stop criteria; ``{"training_iteration": 1}`` by default.
+        checkpoint_config: the YAML's ``checkpoint_config`` (left out if None).
+        **config: keys of the experiment's ``config`` to add or replace.
+    """
+    experiment: dict[str, Any] = {
+        "env": "procgen",
+        "run": run,
+        "stop": dict(stop or {"training_iteration": 1}),
+        "config": {
+            "env_config": {"env_name": "coinrun", "distribution_mode": "easy", "num_levels": 10},
+            "num_env_runners": 0,
+            "num_envs_per_env_runner": 2,
+            "rollout_fragment_length": 64,
+            "gym_env_vectorize_mode": "vector_entry_point",
+            "train_batch_size_per_learner": 128,
+            "minibatch_size": 64,
+            "num_epochs": 1,
+            "model_config": {
+                key: list(value) if isinstance(value, tuple) else value
+                for key, value in SMALL_MODEL.items()
+            },
+            "dve_value_head": "dve",
+            "dve_num_heads": 2,
+            "seed": 3,
+            **config,
+        },
+    }
+    if checkpoint_config is not None:
+        experiment["checkpoint_config"] = dict(checkpoint_config)
+    return {name: experiment}
+
+
 def check_dve_metrics(learner: dict, *, k1: float, k2: float, num_heads: int) -> None:
     """Checks that tie the logged DVE metrics of one update to each other and to the head.
 

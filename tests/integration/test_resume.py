@@ -20,10 +20,14 @@ import signal
 import subprocess
 import sys
 import time
+from fnmatch import fnmatch
 from pathlib import Path
 
 import pytest
 import yaml
+
+from dve_rllib.experiments import runner
+from tests.integration.small import tiny_experiment_spec
 
 pytestmark = pytest.mark.slow
 
@@ -31,37 +35,16 @@ REPO = Path(__file__).resolve().parents[2]
 NAME = "tiny-resume"
 STOP_ITERATION = 4
 BATCH = 128
-SPEC = {
-    NAME: {
-        "env": "procgen",
-        "run": "HeldDVEPPO",
-        "stop": {"training_iteration": STOP_ITERATION},
-        "checkpoint_config": {"checkpoint_frequency": 1},
-        "config": {
-            "env_config": {"env_name": "coinrun", "distribution_mode": "easy", "num_levels": 10},
-            # Sampling in the trial's process: the trial takes 1 CPU of the 2.
-            "num_env_runners": 0,
-            "num_envs_per_env_runner": 2,
-            "rollout_fragment_length": 64,
-            "gym_env_vectorize_mode": "vector_entry_point",
-            "train_batch_size_per_learner": BATCH,
-            "minibatch_size": 64,
-            "num_epochs": 1,
-            "model_config": {
-                "cnn_channels": [4, 8, 8],
-                "cnn_out_dim": 32,
-                "lstm_cell_size": 16,
-                "max_seq_len": 16,
-            },
-            "dve_value_head": "dve",
-            "dve_num_heads": 2,
-            # Switches on after the 2nd iteration (256 >= 200 env steps).
-            "dve_cc_schedule": "after",
-            "dve_cc_after_env_steps": 200,
-            "seed": 3,
-        },
-    }
-}
+SPEC = tiny_experiment_spec(
+    NAME,
+    run="HeldDVEPPO",
+    stop={"training_iteration": STOP_ITERATION},
+    checkpoint_config={"checkpoint_frequency": 1},
+    # Switches on after the 2nd iteration (256 >= 200 env steps).
+    dve_cc_schedule="after",
+    dve_cc_after_env_steps=200,
+)
+assert SPEC[NAME]["config"]["train_batch_size_per_learner"] == BATCH
 
 # The trial waits before it returns iteration HOLD_AT while the hold file
 # exists: iterations 1 and 2 (checkpoint_000000 and _000001) are saved, the
@@ -251,3 +234,200 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     assert after[STOP_ITERATION]["env_runners"]["num_env_steps_sampled_lifetime"] == (
         STOP_ITERATION * BATCH
     )
+
+
+# Kills at named moments of a short run, each one seen in the files the run
+# writes (polled every POLL_S): the driver just started; Tune wrote tuner.pkl;
+# Tune's first experiment_state file of this run appeared; the trial's
+# params.json appeared; a checkpoint directory appeared (not yet recorded in
+# Tune's state); the trial is held after Tune recorded its checkpoint. Tune
+# saves its state at every controller step here ("0"), so the kills land in
+# its rewrites too. Each run is held before iteration KILL_HOLD_AT returns,
+# so no kill races the run's end. A kill during a state write is made certain
+# by cutting the live experiment_state file short after the last kill, as
+# such a kill leaves it.
+KILL_STOP = 3
+KILL_HOLD_AT = 2
+KILL_ENV = {**ENV, "TUNE_GLOBAL_CHECKPOINT_S": "0", "DVE_TEST_HOLD_AT": str(KILL_HOLD_AT)}
+KILL_SPEC = tiny_experiment_spec(
+    NAME,
+    run="HeldDVEPPO",
+    stop={"training_iteration": KILL_STOP},
+    checkpoint_config={"checkpoint_frequency": 1},
+)
+POLL_S = 0.05
+
+
+def files_of(experiment: Path) -> set[str]:
+    """Every path under the experiment directory but Tune's kept state, relative to it."""
+    if not experiment.is_dir():
+        return set()
+    return {
+        str(p.relative_to(experiment))
+        for p in experiment.rglob("*")
+        if not p.relative_to(experiment).parts[0] == runner.STATE_BACKUP_DIR
+    }
+
+
+def whole_json(path: Path) -> bool:
+    try:
+        json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def nothing_recoverable(experiment: Path) -> str | None:
+    """Why --resume may say nothing can be recovered at `experiment`, or None where it must resume.
+
+    The rule: Tune's trials are kept in experiment_state-*.json; --resume
+    must continue the experiment if a whole one is there or in the kept
+    copies, unless a search-state file (basic-variant-state-*) is broken
+    and no whole copy of it was kept (without it Tune would make the
+    trials again).
+    """
+    backup = experiment / runner.STATE_BACKUP_DIR
+    states = [*experiment.glob("experiment_state-*.json"), *backup.glob("experiment_state-*.json")]
+    if not any(whole_json(p) for p in states):
+        return "no whole experiment_state"
+    for search in experiment.glob("*-state-*.json"):
+        if search.name.startswith("experiment_state-"):
+            continue
+        if not runner._valid_pickle(str(search)) and not runner._valid_pickle(
+            str(backup / search.name)
+        ):
+            return f"{search.name} broken, no whole copy"
+    return None
+
+
+def newest_recorded_checkpoint(experiment: Path) -> Path | None:
+    """The checkpoint Tune's newest whole experiment_state records for the trial, or None."""
+    try:
+        _, checkpoint = recorded_checkpoint(experiment)
+    except Exception:  # noqa: BLE001 (no state yet, or one being written)
+        return None
+    return checkpoint
+
+
+def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_session, tmp_path):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(KILL_SPEC))
+    storage = tmp_path / "results"
+    experiment = storage / NAME
+    train = ["train", "file", str(path), "--storage-path", str(storage)]
+    hold_file = tmp_path / "hold"
+    hold_file.touch()
+    held_env = {**KILL_ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
+    started = time.monotonic()
+
+    def new(pattern: str):
+        return lambda before, now: any(p not in before and fnmatch(p, pattern) for p in now)
+
+    def held_after_checkpoint(before, now):
+        return newest_recorded_checkpoint(experiment) is not None
+
+    events = [
+        ("started", None),
+        ("tuner.pkl written", new(runner.TUNER_FILE)),
+        ("experiment_state written", new("experiment_state-*.json")),
+        ("params.json written", new("*/params.json")),
+        ("checkpoint directory made", new("*/checkpoint_*")),
+        ("held after a recorded checkpoint", held_after_checkpoint),
+    ]
+    log: list[tuple] = []  # (event, the run's mode, what happened, seconds since start)
+
+    def run_until(event: str, predicate, args: list[str], out: Path) -> int | None:
+        """Starts the held run; SIGKILLs it at `event`. Its return code if it ended by itself."""
+        before = files_of(experiment)
+        with out.open("w") as stream:
+            driver = subprocess.Popen(
+                command(*args, cluster=ray_session),
+                stdout=stream, stderr=subprocess.STDOUT, cwd=REPO, env=held_env,
+                start_new_session=True,
+            )  # fmt: skip
+        deadline = time.monotonic() + 180
+        try:
+            while driver.poll() is None and time.monotonic() < deadline:
+                if predicate is None:
+                    time.sleep(0.5)  # the interpreter is up, nothing written yet
+                    break
+                if predicate(before, files_of(experiment)):
+                    break
+                time.sleep(POLL_S)
+            else:
+                if driver.returncode is not None:
+                    return driver.returncode
+                raise AssertionError(f"{event}: not seen within 180 s; {log}")
+        finally:
+            if driver.poll() is None:
+                os.killpg(driver.pid, signal.SIGKILL)
+            driver.wait(timeout=30)
+        # Ended by itself at the same moment as the event: treated as not killed.
+        return None if driver.returncode == -signal.SIGKILL else driver.returncode
+
+    for event, predicate in events:
+        while True:
+            resume = (experiment / runner.TUNER_FILE).exists()
+            why = nothing_recoverable(experiment) if resume else None
+            out = tmp_path / f"run{len(log)}.out"
+            code = run_until(event, predicate, [*train, "--resume"] if resume else train, out)
+            wait_until_all_cpus_are_free(timeout=60)
+            text = out.read_text()
+            took = round(time.monotonic() - started, 1)
+            if code is None:
+                log.append((event, "resume" if resume else "fresh", "killed", why, took))
+                # --resume went on, so there was something whole to go on from.
+                assert why is None, (log, text[-3000:])
+                break
+            log.append((event, "resume" if resume else "fresh", code, why, took))
+            # Only a refused --resume ends by itself, and only where the rule allows it.
+            assert resume and code == 2 and why is not None, (log, text[-3000:])
+            assert "nothing can be recovered" in text, (log, text[-3000:])
+            shutil.rmtree(experiment)  # as the message says: remove it, train anew
+        if event == "started" and not (experiment / runner.TUNER_FILE).exists():
+            # Killed before Tune saved anything: --resume says so (and starts nothing).
+            refused = subprocess.run(
+                command(*train, "--resume", cluster=ray_session),
+                capture_output=True, text=True, timeout=120, cwd=REPO, env=held_env,
+            )  # fmt: skip
+            assert refused.returncode == 2, refused.stderr[-3000:]
+            [line] = refused.stderr.strip().splitlines()
+            assert "--resume: nothing to resume at" in line, line
+    print("kills (event, mode, outcome, refusal rule, s):", log)
+
+    # A kill during a state write: the live file cut short, as the kill leaves it.
+    [trial] = trial_dirs(experiment)
+    checkpoint = newest_recorded_checkpoint(experiment)
+    assert checkpoint is not None and checkpoint.parent == trial, log
+    live = max(experiment.glob("experiment_state-*.json"))
+    kept = experiment / runner.STATE_BACKUP_DIR / live.name
+    assert whole_json(kept), log
+    live.write_bytes(live.read_bytes()[: live.stat().st_size // 2])
+
+    hold_file.unlink()
+    final = subprocess.run(
+        command(*train, "--resume", cluster=ray_session),
+        capture_output=True, text=True, timeout=300, cwd=REPO,
+        env={**KILL_ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")},
+    )  # fmt: skip
+    assert final.returncode == 0, (log, final.stderr[-3000:])
+    assert f"--resume: {live} was empty or cut short" in final.stderr, final.stderr[-3000:]
+    assert "restored the last good copy, saved " in final.stderr
+    assert f"  trained {KILL_STOP} iteration(s), " in final.stdout, final.stdout[-3000:]
+    assert recorded_checkpoint(experiment)[0] == "TERMINATED"
+    assert trial_dirs(experiment) == [trial]
+    iterations = [
+        json.loads(line)["training_iteration"]
+        for line in (trial / "result.json").read_text().splitlines()
+        if line.strip()
+    ]
+    # Every iteration up to the saved stop, none past it; those after the
+    # checkpoint it resumed from once each (a run killed before its first
+    # recorded checkpoint restarted the trial, so earlier ones may repeat).
+    resumed_from = int(checkpoint.name.removeprefix("checkpoint_")) + 1
+    assert sorted(set(iterations)) == list(range(1, KILL_STOP + 1)), iterations
+    for iteration in range(resumed_from + 1, KILL_STOP + 1):
+        assert iterations.count(iteration) == 1, iterations
+    last = rows_by_iteration(trial)[KILL_STOP]
+    assert last["env_runners"]["num_env_steps_sampled_lifetime"] == KILL_STOP * BATCH
+    print(f"kills and resumes: {time.monotonic() - started:.1f} s")
