@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import difflib
 import glob
+import io
 import json
 import os
 import pickletools
@@ -40,6 +41,9 @@ STATE_BACKUP_INTERVAL_S = 1.0
 #: (basic-variant-state-<time>.json, a pickle despite its name); Tune's syncer
 #: copies both from the driver's staging directory in place.
 STATE_FILE_PATTERNS = ("experiment_state-*.json", "*-state-*.json")
+#: The Tuner's own state (a pickle). Written once by a fresh run, but a
+#: resumed run downloads it into its staging directory and Tune's syncer then
+#: copies it back in place at every save, so a kill can cut it short too.
 TUNER_FILE = "tuner.pkl"
 
 
@@ -113,6 +117,12 @@ def _state_files(path: str) -> list[str]:
     return sorted(names)
 
 
+def _kept_files(path: str) -> list[str]:
+    """The files `keep_good_state` keeps a whole copy of: Tune's state files and tuner.pkl."""
+    tuner = [TUNER_FILE] if os.path.exists(os.path.join(path, TUNER_FILE)) else []
+    return _state_files(path) + tuner
+
+
 def _valid_json(path: str) -> bool:
     """Whether `path` holds one whole JSON value (an interrupted rewrite leaves it empty or cut)."""
     try:
@@ -124,10 +134,29 @@ def _valid_json(path: str) -> bool:
 
 
 def _whole(path: str) -> bool:
-    """Whether a state file of Tune's is whole: JSON for the trials, a pickle for the search."""
-    if os.path.basename(path).startswith("experiment_state-"):
-        return _valid_json(path)
-    return _valid_pickle(path)
+    """Whether a state file of Tune's is whole: JSON for the trials, a pickle for the others."""
+    try:
+        with open(path, "rb") as stream:
+            data = stream.read()
+    except OSError:
+        return False
+    return _whole_data(os.path.basename(path), data)
+
+
+def _whole_data(name: str, data: bytes) -> bool:
+    """Whether `data`, the content of Tune's state file `name`, is whole."""
+    if name.startswith("experiment_state-"):
+        try:
+            json.loads(data)
+        except ValueError:
+            return False
+        return True
+    try:
+        for _ in pickletools.genops(io.BytesIO(data)):
+            pass
+    except Exception:  # noqa: BLE001 (any parse error: cut short or not a pickle)
+        return False
+    return True
 
 
 def _valid_pickle(path: str) -> bool:
@@ -143,9 +172,12 @@ def _valid_pickle(path: str) -> bool:
 
 def _replace_atomically(source: str, target: str) -> None:
     """Copies `source` to `target` so that `target` is whole at every moment (rename)."""
-    partial = f"{target}.partial"
     with open(source, "rb") as stream:
-        data = stream.read()
+        _write_atomically(stream.read(), target)
+
+
+def _write_atomically(data: bytes, target: str) -> None:
+    partial = f"{target}.partial"
     with open(partial, "wb") as stream:
         stream.write(data)
         stream.flush()
@@ -157,50 +189,57 @@ def keep_good_state(path: str, seen: dict[str, tuple[float, int]]) -> None:
     """Copies each of Tune's state files at `path` that changed and is whole to STATE_BACKUP_DIR.
 
     Tune rewrites experiment_state-*.json in place (its syncer copies the
-    driver's file to the storage path), so a kill during a write can leave
-    it empty or cut short; the copy here is only ever replaced by rename,
+    driver's file to the storage path), and a resumed run tuner.pkl too, so
+    a kill during a write can leave one empty or cut short; each file is
+    read once and checked whole before it is copied (the syncer is a thread
+    that may start a rewrite at any moment); the copy is only ever replaced by rename,
     so it is always the last good state. `seen` holds (mtime, size) of the
     files already copied. Local storage paths only (a URI is left to Tune).
     """
     if "://" in path or not os.path.isdir(path):
         return
     backup = os.path.join(path, STATE_BACKUP_DIR)
-    for name in _state_files(path):
+    for name in _kept_files(path):
         live = os.path.join(path, name)
         try:
             stat = os.stat(live)
+            if seen.get(name) == (stat.st_mtime, stat.st_size):
+                continue
+            # Read once: Tune's syncer (a thread of this driver) may start
+            # rewriting the file between a check and a second read.
+            with open(live, "rb") as stream:
+                data = stream.read()
         except OSError:
             continue
-        key = (stat.st_mtime, stat.st_size)
-        if seen.get(name) == key or not _whole(live):
+        if not _whole_data(name, data):
             continue
         os.makedirs(backup, exist_ok=True)
-        _replace_atomically(live, os.path.join(backup, name))
-        seen[name] = key
+        _write_atomically(data, os.path.join(backup, name))
+        seen[name] = (stat.st_mtime, stat.st_size)
 
 
 def recover_state(path: str, where: str) -> None:
     """Puts back the last good copy of each of Tune's state files that a kill left broken.
 
     A tuner.pkl without any experiment_state file (a kill before Tune's
-    first save) is an error. A state file that is empty or cut short is
-    replaced by its copy in
-    STATE_BACKUP_DIR (with a warning naming both); without a good copy, an
-    experiment_state file is moved aside when an older good one remains
-    (Tune then reads that one), and otherwise --resume stops with an error
-    naming the file: nothing can be recovered from it. A broken tuner.pkl
-    (a kill at the run's very start, before any trial state) is an error too.
+    first save) is an error. A state file or tuner.pkl that is empty or cut
+    short is replaced by its copy in STATE_BACKUP_DIR (with a warning naming
+    both); without a good copy, a state file is moved aside when an older
+    good one of its kind remains (Tune then reads that one, as it reads the
+    newest), and otherwise --resume stops with an error naming the file:
+    nothing can be recovered from it.
     """
     if "://" in path or not os.path.isdir(path):
         return
+    backup = os.path.join(path, STATE_BACKUP_DIR)
     tuner = os.path.join(path, TUNER_FILE)
     if os.path.exists(tuner) and not _valid_pickle(tuner):
-        raise ExperimentError(
-            f"{where}: --resume: {tuner} is empty or cut short (the run was killed as it "
-            "started, before any trial state was saved): nothing can be recovered; start "
-            f"the experiment again without --resume after removing {path}"
-        )
-    backup = os.path.join(path, STATE_BACKUP_DIR)
+        if not _restore_kept_copy(tuner, backup):
+            raise ExperimentError(
+                f"{where}: --resume: {tuner} is empty or cut short (a kill while it was "
+                "written) and no good copy of it was kept: nothing can be recovered; start "
+                f"the experiment again without --resume after removing {path}"
+            )
     saved = [n for n in _state_files(path) if n.startswith("experiment_state-")]
     if os.path.exists(tuner) and not saved:
         raise ExperimentError(
@@ -212,23 +251,17 @@ def recover_state(path: str, where: str) -> None:
         live = os.path.join(path, name)
         if _whole(live):
             continue
-        good = os.path.join(backup, name)
-        if _whole(good):
-            _replace_atomically(good, live)
-            when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(os.path.getmtime(good)))
-            print_warning(
-                f"--resume: {live} was empty or cut short (a kill while Tune wrote it); "
-                f"restored the last good copy, saved {when}, from {good}"
-            )
+        if _restore_kept_copy(live, backup):
             continue
+        # An older whole file of the same kind (a resumed run writes its own
+        # experiment_state-<time>.json and basic-variant-state-<time>.json).
+        kind = name[: name.index("state-") + len("state-")]
         others = [
             other
             for other in _state_files(path)
-            if other != name
-            and other.startswith("experiment_state-")
-            and _whole(os.path.join(path, other))
+            if other != name and other.startswith(kind) and _whole(os.path.join(path, other))
         ]
-        if name.startswith("experiment_state-") and others:
+        if others:
             os.replace(live, f"{live}.broken")
             print_warning(
                 f"--resume: {live} was empty or cut short and no good copy was kept; "
@@ -240,6 +273,20 @@ def recover_state(path: str, where: str) -> None:
             "wrote it) and no good copy of it was kept: nothing can be recovered; start the "
             f"experiment again without --resume after removing {path}"
         )
+
+
+def _restore_kept_copy(live: str, backup: str) -> bool:
+    """Puts back the whole copy of `live` kept in `backup` (with a warning); False if none."""
+    good = os.path.join(backup, os.path.basename(live))
+    if not _whole(good):
+        return False
+    _replace_atomically(good, live)
+    when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(os.path.getmtime(good)))
+    print_warning(
+        f"--resume: {live} was empty or cut short (a kill while Tune wrote it); "
+        f"restored the last good copy, saved {when}, from {good}"
+    )
+    return True
 
 
 def resume_experiment(item: PreparedExperiment, path: str, verbose: int) -> tuple[ResultGrid, Any]:

@@ -110,3 +110,27 @@ def test_whole_state_files_are_left_alone(tmp_path, capsys):
     runner.recover_state(str(path), "tiny.yaml")
     assert {p.name: p.read_bytes() for p in path.iterdir()} == before
     assert capsys.readouterr().err == ""
+
+
+def test_a_tuner_file_cut_short_by_a_resumed_runs_sync_is_restored_from_its_copy(tmp_path, capsys):
+    # A resumed run's syncer copies tuner.pkl back in place at every save.
+    path = experiment(tmp_path)
+    runner.keep_good_state(str(path), {})
+    whole = (path / runner.TUNER_FILE).read_bytes()
+    assert (path / runner.STATE_BACKUP_DIR / runner.TUNER_FILE).read_bytes() == whole
+    (path / runner.TUNER_FILE).write_bytes(whole[:7])
+    runner.recover_state(str(path), "tiny.yaml")
+    assert (path / runner.TUNER_FILE).read_bytes() == whole
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert f"{path / runner.TUNER_FILE} was empty or cut short" in line
+    assert "restored the last good copy" in line
+
+
+def test_a_newest_search_state_broken_without_a_copy_gives_way_to_an_older_one(tmp_path, capsys):
+    path = experiment(tmp_path)
+    newest = "basic-variant-state-2026-12-18_09-00-00.json"
+    (path / newest).write_bytes(pickle.dumps({"counter": 1})[:4])
+    runner.recover_state(str(path), "tiny.yaml")
+    assert (path / f"{newest}.broken").exists()
+    assert runner._state_files(str(path)) == [SEARCHER, STATE]
+    assert f"Tune resumes from {SEARCHER}" in capsys.readouterr().err
