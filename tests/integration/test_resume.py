@@ -236,16 +236,20 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     )
 
 
-# Kills at named moments of a short run, each one seen in the files the run
-# writes (polled every POLL_S): the driver just started; Tune wrote tuner.pkl;
-# Tune's first experiment_state file of this run appeared; the trial's
-# params.json appeared; a checkpoint directory appeared (not yet recorded in
-# Tune's state); the trial is held after Tune recorded its checkpoint. Tune
-# saves its state at every controller step here ("0"), so the kills land in
-# its rewrites too. Each run is held before iteration KILL_HOLD_AT returns,
-# so no kill races the run's end. A kill during a state write is made certain
-# by cutting the live experiment_state file short after the last kill, as
-# such a kill leaves it.
+# Kills at named moments of a short run, one run per moment, each resuming
+# what the one before left (Ray's cluster and the experiment are shared, so the
+# whole series costs about one short training): the driver just started; Tune
+# wrote tuner.pkl; Tune wrote (or, resuming, rewrote) an experiment_state
+# file; the trial's params.json was written; a checkpoint is in the trial
+# directory but not yet in Tune's state (the trial is held right after it
+# saved it); the trial is held after Tune's state recorded its checkpoint.
+# Tune saves its state at every controller step here ("0"), so the kills
+# also land in its in-place rewrites. The trial is held before iteration
+# KILL_HOLD_AT returns, so no kill races the run's end, and the two held
+# moments are signalled by the trial itself (<hold file>.held), not guessed
+# from timing. A kill during a state write is made certain at the end: the
+# live experiment_state file and tuner.pkl are cut short, as such a kill
+# leaves them, before the last --resume.
 KILL_STOP = 3
 KILL_HOLD_AT = 2
 KILL_ENV = {**ENV, "TUNE_GLOBAL_CHECKPOINT_S": "0", "DVE_TEST_HOLD_AT": str(KILL_HOLD_AT)}
@@ -256,17 +260,24 @@ KILL_SPEC = tiny_experiment_spec(
     checkpoint_config={"checkpoint_frequency": 1},
 )
 POLL_S = 0.05
+EVENT_TIMEOUT_S = 180
 
 
-def files_of(experiment: Path) -> set[str]:
-    """Every path under the experiment directory but Tune's kept state, relative to it."""
+def files_of(experiment: Path) -> dict[str, tuple[int, int]]:
+    """(mtime, size) of every file under the experiment directory but Tune's kept state."""
     if not experiment.is_dir():
-        return set()
-    return {
-        str(p.relative_to(experiment))
-        for p in experiment.rglob("*")
-        if not p.relative_to(experiment).parts[0] == runner.STATE_BACKUP_DIR
-    }
+        return {}
+    found = {}
+    for p in experiment.rglob("*"):
+        relative = p.relative_to(experiment)
+        if relative.parts[0] == runner.STATE_BACKUP_DIR:
+            continue
+        try:
+            stat = p.stat()
+        except OSError:  # removed while listed
+            continue
+        found[str(relative)] = (stat.st_mtime_ns, stat.st_size)
+    return found
 
 
 def whole_json(path: Path) -> bool:
@@ -280,23 +291,24 @@ def whole_json(path: Path) -> bool:
 def nothing_recoverable(experiment: Path) -> str | None:
     """Why --resume may say nothing can be recovered at `experiment`, or None where it must resume.
 
-    The rule: Tune's trials are kept in experiment_state-*.json; --resume
-    must continue the experiment if a whole one is there or in the kept
-    copies, unless a search-state file (basic-variant-state-*) is broken
-    and no whole copy of it was kept (without it Tune would make the
-    trials again).
+    The rule (dve_rllib.experiments.runner.recover_state): --resume must go
+    on if tuner.pkl and, of each kind of Tune's state files
+    (experiment_state-*, basic-variant-state-*), the newest is whole, has a
+    whole kept copy, or an older whole one remains.
     """
     backup = experiment / runner.STATE_BACKUP_DIR
-    states = [*experiment.glob("experiment_state-*.json"), *backup.glob("experiment_state-*.json")]
-    if not any(whole_json(p) for p in states):
-        return "no whole experiment_state"
-    for search in experiment.glob("*-state-*.json"):
-        if search.name.startswith("experiment_state-"):
-            continue
-        if not runner._valid_pickle(str(search)) and not runner._valid_pickle(
-            str(backup / search.name)
-        ):
-            return f"{search.name} broken, no whole copy"
+
+    def whole(name: str) -> bool:
+        return runner._whole(str(experiment / name)) or runner._whole(str(backup / name))
+
+    if not whole(runner.TUNER_FILE):
+        return "tuner.pkl broken, no whole copy"
+    for kind in ("experiment_state-", "basic-variant-state-"):
+        names = [p.name for p in experiment.glob(f"{kind}*.json")]
+        if kind == "experiment_state-" and not names:
+            return "no experiment_state"
+        if names and not any(whole(name) for name in names):
+            return f"no whole {kind}*"
     return None
 
 
@@ -317,75 +329,109 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
     train = ["train", "file", str(path), "--storage-path", str(storage)]
     hold_file = tmp_path / "hold"
     hold_file.touch()
+    save_file = tmp_path / "hold-save"
+    held = {hold_file.with_name("hold.held"), save_file.with_name("hold-save.held")}
     held_env = {**KILL_ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
     started = time.monotonic()
 
-    def new(pattern: str):
-        return lambda before, now: any(p not in before and fnmatch(p, pattern) for p in now)
+    def changed(pattern: str):
+        def predicate(before: dict, now: dict) -> bool:
+            return any(fnmatch(p, pattern) and before.get(p) != key for p, key in now.items())
 
-    def held_after_checkpoint(before, now):
-        return newest_recorded_checkpoint(experiment) is not None
+        return predicate
 
+    def saved_not_recorded(before, now) -> bool:
+        return save_file.with_name("hold-save.held").exists()
+
+    recorded_at: list[float] = []
+
+    def held_after_recorded_checkpoint(before, now) -> bool:
+        """Held, Tune's state records the checkpoint, and so does the copy --resume keeps.
+
+        Every later state records it too, so a kept copy written 0.5 s after
+        the live file was seen recording it (the copy is made within
+        milliseconds of its read) records it.
+        """
+        if not recorded_at:
+            if hold_file.with_name("hold.held").exists():
+                if newest_recorded_checkpoint(experiment) is not None:
+                    recorded_at.append(time.time())
+            return False
+        kept = experiment / runner.STATE_BACKUP_DIR
+        return any(
+            p.stat().st_mtime > recorded_at[0] + 0.5 for p in kept.glob("experiment_state-*.json")
+        )
+
+    # (moment, predicate, whether the trial holds after saving a checkpoint)
     events = [
-        ("started", None),
-        ("tuner.pkl written", new(runner.TUNER_FILE)),
-        ("experiment_state written", new("experiment_state-*.json")),
-        ("params.json written", new("*/params.json")),
-        ("checkpoint directory made", new("*/checkpoint_*")),
-        ("held after a recorded checkpoint", held_after_checkpoint),
+        ("started", None, False),
+        ("tuner.pkl written", changed(runner.TUNER_FILE), False),
+        ("experiment_state written", changed("experiment_state-*.json"), False),
+        ("params.json written", changed("*/params.json"), False),
+        ("checkpoint saved, not yet recorded", saved_not_recorded, True),
+        ("held after a recorded checkpoint", held_after_recorded_checkpoint, False),
     ]
-    log: list[tuple] = []  # (event, the run's mode, what happened, seconds since start)
+    log: list[tuple] = []  # (moment, mode, outcome, refusal rule, seconds since start)
 
-    def run_until(event: str, predicate, args: list[str], out: Path) -> int | None:
-        """Starts the held run; SIGKILLs it at `event`. Its return code if it ended by itself."""
+    def run_until(moment: str, predicate, args: list[str], env: dict, out: Path) -> int | None:
+        """Starts the held run and SIGKILLs it at `moment`: None, or its code if it ended first."""
         before = files_of(experiment)
         with out.open("w") as stream:
             driver = subprocess.Popen(
                 command(*args, cluster=ray_session),
-                stdout=stream, stderr=subprocess.STDOUT, cwd=REPO, env=held_env,
-                start_new_session=True,
+                stdout=stream, stderr=subprocess.STDOUT, cwd=REPO, env=env,
+                start_new_session=True,  # its own process group, killed whole
             )  # fmt: skip
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + EVENT_TIMEOUT_S
         try:
-            while driver.poll() is None and time.monotonic() < deadline:
+            while driver.poll() is None:
                 if predicate is None:
-                    time.sleep(0.5)  # the interpreter is up, nothing written yet
-                    break
+                    break  # the driver's interpreter is starting: nothing written yet
                 if predicate(before, files_of(experiment)):
                     break
+                if time.monotonic() > deadline:
+                    raise AssertionError(
+                        f"{moment}: not seen within {EVENT_TIMEOUT_S} s; {log}; "
+                        f"{out.read_text()[-3000:]}"
+                    )
                 time.sleep(POLL_S)
-            else:
-                if driver.returncode is not None:
-                    return driver.returncode
-                raise AssertionError(f"{event}: not seen within 180 s; {log}")
         finally:
             if driver.poll() is None:
                 os.killpg(driver.pid, signal.SIGKILL)
             driver.wait(timeout=30)
-        # Ended by itself at the same moment as the event: treated as not killed.
         return None if driver.returncode == -signal.SIGKILL else driver.returncode
 
-    for event, predicate in events:
-        while True:
+    for moment, predicate, hold_save in events:
+        env = held_env
+        if hold_save:
+            save_file.touch()
+            env = {**held_env, "DVE_TEST_HOLD_SAVE_FILE": str(save_file)}
+        # A refused --resume (nothing whole saved yet) is followed by a fresh run.
+        for _ in range(2):
             resume = (experiment / runner.TUNER_FILE).exists()
             why = nothing_recoverable(experiment) if resume else None
             out = tmp_path / f"run{len(log)}.out"
-            code = run_until(event, predicate, [*train, "--resume"] if resume else train, out)
-            wait_until_all_cpus_are_free(timeout=60)
+            args = [*train, "--resume"] if resume else train
+            code = run_until(moment, predicate, args, env, out)
             text = out.read_text()
+            # The killed driver's trial actor is gone before anything is read or run.
+            wait_until_all_cpus_are_free(timeout=60)
             took = round(time.monotonic() - started, 1)
+            outcome = "killed" if code is None else code
+            log.append((moment, "resume" if resume else "fresh", outcome, why, took))
             if code is None:
-                log.append((event, "resume" if resume else "fresh", "killed", why, took))
-                # --resume went on, so there was something whole to go on from.
+                # --resume went on, so the rule says something whole was there.
                 assert why is None, (log, text[-3000:])
                 break
-            log.append((event, "resume" if resume else "fresh", code, why, took))
             # Only a refused --resume ends by itself, and only where the rule allows it.
             assert resume and code == 2 and why is not None, (log, text[-3000:])
             assert "nothing can be recovered" in text, (log, text[-3000:])
             shutil.rmtree(experiment)  # as the message says: remove it, train anew
-        if event == "started" and not (experiment / runner.TUNER_FILE).exists():
-            # Killed before Tune saved anything: --resume says so (and starts nothing).
+        else:
+            raise AssertionError(f"{moment}: a fresh run was refused; {log}")
+        if moment == "started":
+            # Killed before Tune saved anything: --resume says so and starts nothing.
+            assert not experiment.exists(), log
             refused = subprocess.run(
                 command(*train, "--resume", cluster=ray_session),
                 capture_output=True, text=True, timeout=120, cwd=REPO, env=held_env,
@@ -393,17 +439,33 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
             assert refused.returncode == 2, refused.stderr[-3000:]
             [line] = refused.stderr.strip().splitlines()
             assert "--resume: nothing to resume at" in line, line
-    print("kills (event, mode, outcome, refusal rule, s):", log)
+        if hold_save:
+            # The kill landed with the checkpoint in the trial directory, unrecorded.
+            saved = Path(save_file.with_name("hold-save.held").read_text())
+            assert (saved / "rllib_checkpoint.json").exists(), (saved, log)
+            assert newest_recorded_checkpoint(experiment) != saved, (saved, log)
+            save_file.unlink()
+        for marker in held:
+            marker.unlink(missing_ok=True)
+    print("kills (moment, mode, outcome, refusal rule, s):", log)
 
-    # A kill during a state write: the live file cut short, as the kill leaves it.
+    # A kill during a state write: the files Tune rewrites in place cut short,
+    # as the kill leaves them (tuner.pkl too: a resumed run's syncer rewrites it).
     [trial] = trial_dirs(experiment)
     checkpoint = newest_recorded_checkpoint(experiment)
     assert checkpoint is not None and checkpoint.parent == trial, log
     live = max(experiment.glob("experiment_state-*.json"))
-    kept = experiment / runner.STATE_BACKUP_DIR / live.name
-    assert whole_json(kept), log
-    live.write_bytes(live.read_bytes()[: live.stat().st_size // 2])
+    tuner = experiment / runner.TUNER_FILE
+    for broken in (live, tuner):
+        assert runner._whole(str(experiment / runner.STATE_BACKUP_DIR / broken.name)), log
+        broken.write_bytes(broken.read_bytes()[: broken.stat().st_size // 2])
 
+    def iterations() -> list[int]:
+        """The trial's reported iterations in the order reported (result.json's rows)."""
+        text = (trial / "result.json").read_text()
+        return [json.loads(line)["training_iteration"] for line in text.splitlines() if line]
+
+    before = iterations()
     hold_file.unlink()
     final = subprocess.run(
         command(*train, "--resume", cluster=ray_session),
@@ -411,23 +473,22 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
         env={**KILL_ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")},
     )  # fmt: skip
     assert final.returncode == 0, (log, final.stderr[-3000:])
-    assert f"--resume: {live} was empty or cut short" in final.stderr, final.stderr[-3000:]
-    assert "restored the last good copy, saved " in final.stderr
+    for broken in (live, tuner):
+        assert f"--resume: {broken} was empty or cut short" in final.stderr, final.stderr[-3000:]
+    # A kill may have cut other state files short as well: each one restored.
+    assert final.stderr.count("restored the last good copy, saved ") >= 2, final.stderr[-3000:]
     assert f"  trained {KILL_STOP} iteration(s), " in final.stdout, final.stdout[-3000:]
     assert recorded_checkpoint(experiment)[0] == "TERMINATED"
     assert trial_dirs(experiment) == [trial]
-    iterations = [
-        json.loads(line)["training_iteration"]
-        for line in (trial / "result.json").read_text().splitlines()
-        if line.strip()
-    ]
-    # Every iteration up to the saved stop, none past it; those after the
-    # checkpoint it resumed from once each (a run killed before its first
-    # recorded checkpoint restarted the trial, so earlier ones may repeat).
+    # It went on from the recorded checkpoint (not from iteration 1 again) to
+    # the saved stop; the runs killed before a recorded checkpoint restarted
+    # the trial, so iteration 1 was reported more than once before.
     resumed_from = int(checkpoint.name.removeprefix("checkpoint_")) + 1
-    assert sorted(set(iterations)) == list(range(1, KILL_STOP + 1)), iterations
-    for iteration in range(resumed_from + 1, KILL_STOP + 1):
-        assert iterations.count(iteration) == 1, iterations
+    assert resumed_from == KILL_HOLD_AT - 1, checkpoint
+    after = iterations()
+    assert set(before) == set(range(1, resumed_from + 1)), before
+    assert after[: len(before)] == before, after
+    assert after[len(before) :] == list(range(resumed_from + 1, KILL_STOP + 1)), after
     last = rows_by_iteration(trial)[KILL_STOP]
     assert last["env_runners"]["num_env_steps_sampled_lifetime"] == KILL_STOP * BATCH
     print(f"kills and resumes: {time.monotonic() - started:.1f} s")
