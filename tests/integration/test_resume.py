@@ -8,6 +8,11 @@ tests/integration/held_rllib.py), so the kill never races the run's end;
 env-step count, the optimizer state (Adam's step count) and the L_CC switch
 go on from there, and the saved stop condition ends it. A copy of the killed
 experiment with a corrupted checkpoint file must be refused, naming the file.
+
+The second test kills a held run at each of a series of named moments, from
+the driver's start to a checkpoint saved but not yet recorded, resuming
+after each, and cuts Tune's state files short before the last `--resume`,
+which must finish the run from its recorded checkpoint.
 """
 
 from __future__ import annotations
