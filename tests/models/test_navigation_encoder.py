@@ -173,7 +173,7 @@ def test_lstm_cell_steps_equal_the_module_lstm_in_values_and_gradients():
     reference = torch.stack(steps, 1)
     torch.testing.assert_close(latent, reference)
     ref_grads = torch.autograd.grad(reference.square().sum(), params)
-    for got, want in zip(grads, ref_grads):
+    for got, want in zip(grads, ref_grads, strict=True):
         assert got.abs().sum() > 0
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
 
