@@ -54,6 +54,8 @@ REWARDS = "tests/connectors/test_reward_normalization.py"
 SCHEDULE = "tests/algorithms/test_cc_schedule.py"
 NAV_ENV = "tests/envs/navigation/test_navigation_env.py"
 NAV_TASK = "tests/envs/navigation/test_navigation_task.py"
+SAVN_MATHS = "tests/models/test_savn_adaptation.py"
+SAVN_MODULE = "tests/models/test_savn_module.py"
 
 _IMPALA_LOSS = '''    """IMPALA's V-trace actor-critic loss + L_CC when it is on."""
 
@@ -222,6 +224,32 @@ FAULTS: tuple[Fault, ...] = (
         "return float(shortest_path_length - 1) / float(max(path_length, shortest_path_length))",
         (f"{NAV_TASK}::test_spl_by_hand",),
         "SPL takes L - 1 (the moves, without Done) over the episode length",
+    ),
+    Fault(
+        "savn_inner_step_ascends",
+        "dve_rllib/models/savn_adaptation.py",
+        "name: p if g is None else p - lr * g",
+        "name: p if g is None else p + lr * g",
+        (f"{SAVN_MATHS}::test_two_inner_steps_by_hand",),
+        "SAVN's inner step climbs the learned loss instead of descending it",
+    ),
+    Fault(
+        "savn_meta_gradient_cut",
+        "dve_rllib/models/savn_module.py",
+        "params = self.inner_step(params, latent[0], logits[0], create_graph=meta_gradient)",
+        "params = self.inner_step(params, latent[0], logits[0], create_graph=False)",
+        (f"{SAVN_MODULE}::test_one_update_moves_the_learned_loss_and_the_initial_weights",),
+        "the learner's replay takes the inner steps without their graph: no meta-gradient",
+    ),
+    Fault(
+        "savn_runner_does_not_adapt",
+        "dve_rllib/models/savn_module.py",
+        "adaptation.params = {n: p.detach().requires_grad_() for n, p in new.items()}",
+        "adaptation.params = {n: p.detach().requires_grad_() for n, p in adaptation.params.items()}",
+        (
+            f"{SAVN_MODULE}::test_learner_replay_rebuilds_the_env_runners_logits_and_adaptation_changes_them",
+        ),
+        "the env runners keep acting with the episode's first weights after an inner step",
     ),
 )
 

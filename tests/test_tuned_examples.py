@@ -207,8 +207,13 @@ def test_table1_yaml_is_every_game_variant_and_seed_at_the_per_game_files_settin
 
 def test_navigation_table_yaml_is_every_method_and_seed_at_the_ai2thor_files_settings():
     specs = experiments.load(TUNED / "navigation_table.yaml")
-    assert [s.name for s in specs] == ["navtable-a3c", "navtable-dve-a3c"]
-    for spec, method in zip(specs, ("a3c", "dve_a3c"), strict=True):
+    assert [s.name for s in specs] == [
+        "navtable-a3c",
+        "navtable-dve-a3c",
+        "navtable-savn",
+        "navtable-dynamic-savn",
+    ]
+    for spec, method in zip(specs, ("a3c", "dve_a3c", "savn", "dynamic_savn"), strict=True):
         assert spec.config["seed"] == {"grid_search": list(generate.NAVIGATION_TABLE_SEEDS)}
         single = _config(f"ai2thor_{method}.yaml")
         assert {k: v for k, v in spec.config.items() if k != "seed"} == single
