@@ -14,6 +14,7 @@ tests start), so the suite neither needs nor touches ~/.ray/auth_token.
 from __future__ import annotations
 
 import atexit
+import importlib.util
 import os
 import shutil
 import sys
@@ -106,3 +107,20 @@ def tiny_checkpoint(ray_cluster, tmp_path_factory):
     finally:
         ray.shutdown()
     return path
+
+
+@pytest.fixture(scope="session")
+def write_tiny_savn_dataset():
+    """``write_tiny_dataset`` of tests/envs/navigation/savn_tiny_data.py, for tests outside that folder.
+
+    That folder is no package (its tests import ``savn_tiny_data`` by name), so the
+    file is loaded by path once, under the same module name those tests use.
+    """
+    module = sys.modules.get("savn_tiny_data")
+    if module is None:
+        path = Path(__file__).parent / "envs" / "navigation" / "savn_tiny_data.py"
+        spec = importlib.util.spec_from_file_location("savn_tiny_data", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["savn_tiny_data"] = module
+        spec.loader.exec_module(module)
+    return module.write_tiny_dataset

@@ -30,6 +30,34 @@ SMALL_MODEL = {
 }
 
 
+# SAVN's navigation module on 32x32 MiniWorld frames, small.
+SMALL_NAVIGATION_FRAMES_MODEL = {
+    "cnn_channels": [4, 8],  # 32 -> 16 -> 8: still >= the encoder's 7x7 grid
+    "lstm_cell_size": 16,
+    "max_seq_len": 16,
+    "nav_embed_dim": 8,
+    "nav_action_embed_dim": 4,
+}
+
+
+def target_absent_navigation_env(cache_dir) -> dict:
+    """A MiniWorld env_config the driver's check accepts but whose env runners cannot start.
+
+    The target is a kitchen class, but the one scene holds only a bowl, a garbage
+    can and a toaster: the env is built and its first reset raises.
+    """
+    return {
+        "backend": "miniworld",
+        "frame_width": 32,
+        "frame_height": 32,
+        "room_types": ["kitchen"],
+        "scenes": ["miniworld_kitchen_1"],
+        "targets": ["Fridge"],
+        "cache_dir": str(cache_dir),
+        "seed": 0,
+    }
+
+
 def tiny_dveppo_config(
     *,
     seed: int,

@@ -8,7 +8,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.integration.small import check_dve_metrics
+from tests.integration.small import (
+    SMALL_NAVIGATION_FRAMES_MODEL,
+    check_dve_metrics,
+    target_absent_navigation_env,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -297,24 +301,8 @@ def test_env_runners_whose_env_cannot_start_end_the_run_with_the_envs_error(ray_
                 "train_batch_size_per_learner": 64,
                 "min_time_s_per_iteration": 1,
                 "evaluation_num_env_runners": 0,
-                "env_config": {
-                    "backend": "miniworld",
-                    "frame_width": 32,
-                    "frame_height": 32,
-                    "room_types": ["kitchen"],
-                    # A kitchen target; the scene holds a bowl, a garbage can and a toaster.
-                    "scenes": ["miniworld_kitchen_1"],
-                    "targets": ["Fridge"],
-                    "cache_dir": str(tmp_path / "lattices"),
-                    "seed": 0,
-                },
-                "model_config": {
-                    "cnn_channels": [4, 8],
-                    "lstm_cell_size": 16,
-                    "max_seq_len": 16,
-                    "nav_embed_dim": 8,
-                    "nav_action_embed_dim": 4,
-                },
+                "env_config": target_absent_navigation_env(tmp_path / "lattices"),
+                "model_config": SMALL_NAVIGATION_FRAMES_MODEL,
             },
         }
     }

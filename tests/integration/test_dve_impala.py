@@ -8,7 +8,12 @@ import pytest
 import torch
 
 from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS
-from tests.integration.small import check_dve_metrics, tiny_dveimpala_config
+from tests.integration.small import (
+    SMALL_NAVIGATION_FRAMES_MODEL,
+    check_dve_metrics,
+    target_absent_navigation_env,
+    tiny_dveimpala_config,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -75,27 +80,12 @@ def test_impala_whose_env_runners_always_fail_ends_with_the_envs_error(
 
     limit = 8.0
     monkeypatch.setattr(dve_algorithm, "NO_ENV_RUNNER_LIMIT_S", limit)
-    env_config = {
-        "backend": "miniworld",
-        "frame_width": 32,
-        "frame_height": 32,
-        "room_types": ["kitchen"],
-        # A kitchen target, but the scene holds only a bowl, a garbage can and a toaster.
-        "scenes": ["miniworld_kitchen_1"],
-        "targets": ["Fridge"],
-        "cache_dir": str(tmp_path / "lattices"),
-        "seed": 0,
-    }
-    model_config = {
-        "cnn_channels": (4, 8),
-        "lstm_cell_size": 16,
-        "max_seq_len": 16,
-        "nav_embed_dim": 8,
-        "nav_action_embed_dim": 4,
-    }
     config = (
         tiny_dveimpala_config(
-            seed=5, env="navigation", env_config=env_config, model_config=model_config
+            seed=5,
+            env="navigation",
+            env_config=target_absent_navigation_env(tmp_path / "lattices"),
+            model_config=SMALL_NAVIGATION_FRAMES_MODEL,
         )
         .env_runners(num_envs_per_env_runner=1)
         .reporting(min_time_s_per_iteration=1)

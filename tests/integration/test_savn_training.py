@@ -8,11 +8,8 @@ is on, and a checkpoint restores the learned loss.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 import warnings
-from pathlib import Path
 
 import pytest
 import torch
@@ -26,17 +23,6 @@ MODULE = "default_policy"
 SCENES = ["FloorPlan201_physics", "FloorPlan301", "FloorPlan401"]
 TINY_NAV_MODEL = {"lstm_cell_size": 16, "nav_embed_dim": 8, "nav_action_embed_dim": 4}
 MAX_EPISODE_STEPS = 12
-
-
-def _tiny_data_module():
-    module = sys.modules.get("savn_tiny_data")
-    if module is None:
-        path = Path(__file__).parents[1] / "envs" / "navigation" / "savn_tiny_data.py"
-        spec = importlib.util.spec_from_file_location("savn_tiny_data", path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["savn_tiny_data"] = module
-        spec.loader.exec_module(module)
-    return module
 
 
 def savn_config(env_config: dict, value_head: str, **model_config) -> SAVNConfig:
@@ -95,9 +81,11 @@ def check_update(algo, before: dict[str, torch.Tensor], result: dict, value_head
 
 
 @pytest.mark.parametrize("value_head", ["scalar", "dve"], ids=["savn", "dynamic_savn"])
-def test_savn_iterations_on_savn_format_data(ray_session, tmp_path, value_head):
+def test_savn_iterations_on_savn_format_data(
+    ray_session, tmp_path, value_head, write_tiny_savn_dataset
+):
     warnings.filterwarnings("ignore", message="no GloVe vector")
-    tiny = _tiny_data_module().write_tiny_dataset(tmp_path / "savn")
+    tiny = write_tiny_savn_dataset(tmp_path / "savn")
     env_config = tiny.config(scenes=SCENES, max_episode_steps=MAX_EPISODE_STEPS)
     config = savn_config(env_config, value_head)
     algo = config.build_algo()

@@ -8,10 +8,6 @@ observations (the tiny SAVN-format dataset of tests/envs/navigation).
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -289,21 +285,10 @@ def test_bad_model_config_is_refused(obs_space, model_config, message):
         make_module(obs_space, **model_config)
 
 
-def _tiny_data_module():
-    module = sys.modules.get("savn_tiny_data")
-    if module is None:
-        path = Path(__file__).parents[1] / "envs" / "navigation" / "savn_tiny_data.py"
-        spec = importlib.util.spec_from_file_location("savn_tiny_data", path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["savn_tiny_data"] = module
-        spec.loader.exec_module(module)
-    return module
-
-
-def test_module_on_navigation_env_observations(tmp_path):
+def test_module_on_navigation_env_observations(tmp_path, write_tiny_savn_dataset):
     from dve_rllib.envs.navigation import env as nav_env
 
-    tiny = _tiny_data_module().write_tiny_dataset(tmp_path)
+    tiny = write_tiny_savn_dataset(tmp_path)
     nav_env.clear_backend_cache()
     try:
         env = nav_env.NavigationEnv(tiny.config())

@@ -11,10 +11,7 @@ DVEIMPALA's; one update moves the learned loss's parameters.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import warnings
-from pathlib import Path
 
 import pytest
 import torch
@@ -37,23 +34,12 @@ TINY_NAV_MODEL = {
 WINDOW, MAX_INNER = 3, 2
 
 
-def _tiny_data_module():
-    module = sys.modules.get("savn_tiny_data")
-    if module is None:
-        path = Path(__file__).parents[1] / "envs" / "navigation" / "savn_tiny_data.py"
-        spec = importlib.util.spec_from_file_location("savn_tiny_data", path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["savn_tiny_data"] = module
-        spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny(tmp_path_factory, write_tiny_savn_dataset):
     from dve_rllib.envs import register_envs
 
     register_envs()
-    return _tiny_data_module().write_tiny_dataset(tmp_path_factory.mktemp("savn"))
+    return write_tiny_savn_dataset(tmp_path_factory.mktemp("savn"))
 
 
 def configure(config, tiny, **model_config):
