@@ -123,18 +123,8 @@ def _kept_files(path: str) -> list[str]:
     return _state_files(path) + tuner
 
 
-def _valid_json(path: str) -> bool:
-    """Whether `path` holds one whole JSON value (an interrupted rewrite leaves it empty or cut)."""
-    try:
-        with open(path, encoding="utf-8") as stream:
-            json.load(stream)
-    except (OSError, ValueError):
-        return False
-    return True
-
-
 def _whole(path: str) -> bool:
-    """Whether a state file of Tune's is whole: JSON for the trials, a pickle for the others."""
+    """Whether a state file of Tune's (or tuner.pkl) is whole: JSON for the trials, else a pickle."""
     try:
         with open(path, "rb") as stream:
             data = stream.read()
@@ -144,7 +134,10 @@ def _whole(path: str) -> bool:
 
 
 def _whole_data(name: str, data: bytes) -> bool:
-    """Whether `data`, the content of Tune's state file `name`, is whole."""
+    """Whether `data`, the content of Tune's state file `name`, is whole.
+
+    A pickle is read opcode by opcode: nothing is unpickled.
+    """
     if name.startswith("experiment_state-"):
         try:
             json.loads(data)
@@ -154,17 +147,6 @@ def _whole_data(name: str, data: bytes) -> bool:
     try:
         for _ in pickletools.genops(io.BytesIO(data)):
             pass
-    except Exception:  # noqa: BLE001 (any parse error: cut short or not a pickle)
-        return False
-    return True
-
-
-def _valid_pickle(path: str) -> bool:
-    """Whether `path` is a whole pickle, read opcode by opcode (nothing is unpickled)."""
-    try:
-        with open(path, "rb") as stream:
-            for _ in pickletools.genops(stream):
-                pass
     except Exception:  # noqa: BLE001 (any parse error: cut short or not a pickle)
         return False
     return True
@@ -233,7 +215,7 @@ def recover_state(path: str, where: str) -> None:
         return
     backup = os.path.join(path, STATE_BACKUP_DIR)
     tuner = os.path.join(path, TUNER_FILE)
-    if os.path.exists(tuner) and not _valid_pickle(tuner):
+    if os.path.exists(tuner) and not _whole(tuner):
         if not _restore_kept_copy(tuner, backup):
             raise ExperimentError(
                 f"{where}: --resume: {tuner} is empty or cut short (a kill while it was "

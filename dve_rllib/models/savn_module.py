@@ -159,9 +159,9 @@ class SAVNRLModule(ActorCriticRLModule):
 
     # --- the policy over one segment, with any parameters --------------------------
 
-    def adapted_parameter_names(self) -> list[str]:
+    def _adapted_parameters(self) -> dict[str, nn.Parameter]:
         """The parameters the inner step changes: the encoder's, the LSTM's, the policy head's."""
-        return [n for n, _ in self.named_parameters() if not n.startswith(NOT_ADAPTED)]
+        return {n: p for n, p in self.named_parameters() if not n.startswith(NOT_ADAPTED)}
 
     def _segment(self, batch: dict[str, Any]):
         """(features, latent, logits, state_out) of a [B, T] segment with the module's parameters."""
@@ -248,8 +248,7 @@ class SAVNRLModule(ActorCriticRLModule):
             # A new episode starts with a copy of the current weights (SAVN's get_params).
             params = {
                 n: p.detach().clone().requires_grad_()
-                for n, p in self.named_parameters()
-                if not n.startswith(NOT_ADAPTED)
+                for n, p in self._adapted_parameters().items()
             }
             self._adaptations[row] = _Adaptation(params=params)
             return self._adaptations[row]
@@ -327,7 +326,7 @@ class SAVNRLModule(ActorCriticRLModule):
         """One episode ([1, L] obs from its start): its segments, with differentiable inner steps."""
         length = obs["target"].shape[1]
         # The module's own parameters: the meta-gradient reaches them through every step.
-        params = {n: p for n, p in self.named_parameters() if not n.startswith(NOT_ADAPTED)}
+        params = self._adapted_parameters()
         pieces: list[tuple[torch.Tensor, ...]] = []
         start, num_inner = 0, 0
         while start < length:
