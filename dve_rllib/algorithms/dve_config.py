@@ -26,7 +26,7 @@ from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, OLD_DVE_ARGUMENTS, SCHEDU
 
 
 class DVEConfigMixin:
-    """The ``dve_`` fields, ``.dve(...)``, their validation and the default RLModule."""
+    """The ``dve_`` fields, ``.dve(...)``, their validation, the default RLModule and learner pipeline."""
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
@@ -163,6 +163,25 @@ class DVEConfigMixin:
             patience=self.dve_plateau_patience,
             min_env_steps=self.dve_plateau_min_env_steps,
         )
+
+    def build_learner_connector(self, input_observation_space, input_action_space, device=None):
+        """RLlib's learner pipeline, its observations zero-padded without copying the padding.
+
+        See :mod:`dve_rllib.connectors.observation_padding` (measured there:
+        most of a navigation batch's rows is padding).
+        """
+        from dve_rllib.connectors.observation_padding import (
+            PutBackObservations,
+            SetAsideObservations,
+        )
+
+        pipeline = super().build_learner_connector(
+            input_observation_space, input_action_space, device
+        )
+        if self.add_default_connectors_to_learner_pipeline:
+            pipeline.insert_before("AddTimeDimToBatchAndZeroPad", SetAsideObservations())
+            pipeline.insert_after("BatchIndividualItems", PutBackObservations())
+        return pipeline
 
     def get_default_rl_module_spec(self) -> RLModuleSpec:
         from dve_rllib.models.rl_module import ActorCriticRLModule

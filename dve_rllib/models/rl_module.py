@@ -412,23 +412,49 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         pre = flat_pre.reshape(batch_size, seq_len, *flat_pre.shape[1:])
 
         state_in = batch[Columns.STATE_IN]
-        h, c = state_in["h"], state_in["c"]
-        probs = state_in["prev_probs"]
+        h, c, probs = state_in["h"], state_in["c"], state_in["prev_probs"]
+        # Rows by length, longest first, so the rows still inside their
+        # sequence at step t are the first active[t]: the recurrent loop runs
+        # on valid steps only. RLlib zero-pads every episode chunk to
+        # max_seq_len, and navigation episodes are short, so most slots of a
+        # learner batch are padding (measured on the savn_offline path: see
+        # benchmarks/README.md, "Navigation against its bound").
+        if valid is None:
+            order, active = None, [batch_size] * seq_len
+        else:
+            order = torch.argsort(valid.sum(1), descending=True, stable=True)
+            pre, h, c, probs = pre[order], h[order], c[order], probs[order]
+            active = valid.sum(0).tolist()
         lstm = self._lstm
         weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
         features, latents = [], []
-        for t in range(seq_len):
-            step_features = self._encoder.action_part(pre[:, t], probs)
+        steps = sum(1 for n in active if n > 0)  # the longest row's length
+        for t in range(steps):
+            n = int(active[t])
+            step_features = self._encoder.action_part(pre[:n, t], probs[:n])
             # The LSTM's own weights through the plain cell, not nn.LSTM on a
             # 1-step sequence: with gradients, nn.LSTM's oneDNN path costs 4x
             # the cell's forward + backward here (measured: 91 vs 22 ms per
             # step at batch 4, 3136 -> 512, 2 threads); same numbers.
-            h, c = torch.lstm_cell(step_features, (h, c), *weights)
-            probs = torch.softmax(self._pi(h), dim=-1)
-            features.append(step_features)
-            latents.append(h)
+            h_n, c_n = torch.lstm_cell(step_features, (h[:n], c[:n]), *weights)
+            probs_n = torch.softmax(self._pi(h_n), dim=-1)
+            # Rows past their end keep the state of their last valid step.
+            h, c, probs = (
+                _rows_replaced(x, x_n) for x, x_n in ((h, h_n), (c, c_n), (probs, probs_n))
+            )
+            features.append(_zero_rows_to(step_features, batch_size))
+            latents.append(_zero_rows_to(h_n, batch_size))
+        # [B, T, ...], zeros after the longest row's end.
+        features, latents = (
+            nn.functional.pad(torch.stack(x, 1), (0, 0, 0, seq_len - steps))
+            for x in (features, latents)
+        )
         state_out = {"h": h, "c": c, "prev_probs": probs}
-        return torch.stack(features, 1), torch.stack(latents, 1), state_out
+        if order is not None:
+            inverse = torch.argsort(order)
+            features, latents = features[inverse], latents[inverse]
+            state_out = {k: v[inverse] for k, v in state_out.items()}
+        return features, latents, state_out
 
     @staticmethod
     def _valid_steps(batch, batch_size: int, seq_len: int, device) -> torch.Tensor | None:
@@ -439,6 +465,18 @@ class ActorCriticRLModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         if seq_lens.shape != (batch_size,) or bool((seq_lens >= seq_len).all()):
             return None
         return torch.arange(seq_len, device=device).unsqueeze(0) < seq_lens.unsqueeze(1)
+
+
+def _rows_replaced(x: torch.Tensor, first: torch.Tensor) -> torch.Tensor:
+    """``x`` with its first len(first) rows replaced by ``first`` (out of place, for autograd)."""
+    return first if len(first) == len(x) else torch.cat([first, x[len(first) :]])
+
+
+def _zero_rows_to(x: torch.Tensor, num_rows: int) -> torch.Tensor:
+    """``x`` [n, ...] padded with zero rows to [num_rows, ...]."""
+    if len(x) == num_rows:
+        return x
+    return torch.cat([x, x.new_zeros(num_rows - len(x), *x.shape[1:])])
 
 
 def _tensor_leaves(tree):

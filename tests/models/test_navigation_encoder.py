@@ -216,6 +216,48 @@ def test_padded_steps_skip_the_visual_convs_without_changing_valid_outputs():
     )
 
 
+def test_the_recurrent_loop_steps_only_the_rows_inside_their_sequence():
+    """Padded slots cost no LSTM step; valid outputs, gradients and state_out as if unpadded."""
+    module = make_module(nav_dropout=0.0, dve_value_head="dve")
+    seq_lens = torch.tensor([2, 5, 1, 3])
+    batch = make_batch(module, 4, 5, seed=5)
+    padded = dict(batch, **{Columns.SEQ_LENS: seq_lens})
+    valid = torch.arange(5).unsqueeze(0) < seq_lens.unsqueeze(1)
+    stepped = []  # rows of every per-step policy call (the loop's; the [B, T] call is not)
+    hook = module._pi.register_forward_hook(
+        lambda m, i, o: stepped.append(len(o)) if o.dim() == 2 else None
+    )
+    out = module.forward_train(padded)
+    hook.remove()
+    assert stepped == [4, 3, 2, 1, 1]  # rows with length > t, for t = 0..4
+    assert int(sum(stepped)) == int(seq_lens.sum())
+
+    def valid_loss_and_grads(b):
+        module.zero_grad()
+        o = module.forward_train(b)
+        loss = o[Columns.ACTION_DIST_INPUTS][valid].square().sum()
+        loss = loss + module.compute_values(b, embeddings=o[Columns.EMBEDDINGS])[valid].sum()
+        loss.backward()
+        return loss.detach(), {n: p.grad.clone() for n, p in module.named_parameters()}
+
+    loss_full, grads_full = valid_loss_and_grads(batch)
+    loss_padded, grads_padded = valid_loss_and_grads(padded)
+    torch.testing.assert_close(loss_padded, loss_full)
+    for name, grad in grads_full.items():
+        torch.testing.assert_close(grads_padded[name], grad, msg=name)
+
+    # Each row's state_out is its own state after its last valid step.
+    state = batch[Columns.STATE_IN]
+    for row, length in enumerate(seq_lens.tolist()):
+        alone = {
+            Columns.OBS: {k: v[row : row + 1, :length] for k, v in batch[Columns.OBS].items()},
+            Columns.STATE_IN: {k: v[row : row + 1] for k, v in state.items()},
+        }
+        expected = module.forward_train(alone)[Columns.STATE_OUT]
+        for key, value in expected.items():
+            torch.testing.assert_close(out[Columns.STATE_OUT][key][row : row + 1], value)
+
+
 def test_dropout_off_when_sampling_and_for_bootstrap_values_on_in_training():
     module = make_module(nav_dropout=0.5, dve_value_head="dve")
     batch = make_batch(module, 2, 3)
