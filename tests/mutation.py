@@ -56,6 +56,8 @@ NAV_ENV = "tests/envs/navigation/test_navigation_env.py"
 NAV_TASK = "tests/envs/navigation/test_navigation_task.py"
 SAVN_MATHS = "tests/models/test_savn_adaptation.py"
 SAVN_MODULE = "tests/models/test_savn_module.py"
+NAV_MODEL = "tests/models/test_navigation_encoder.py"
+PADDING = "tests/connectors/test_observation_padding.py"
 
 _IMPALA_LOSS = '''    """IMPALA's V-trace actor-critic loss + L_CC when it is on."""
 
@@ -250,6 +252,22 @@ FAULTS: tuple[Fault, ...] = (
             f"{SAVN_MODULE}::test_learner_replay_rebuilds_the_env_runners_logits_and_adaptation_changes_them",
         ),
         "the env runners keep acting with the episode's first weights after an inner step",
+    ),
+    Fault(
+        "nav_loop_steps_padding",
+        "dve_rllib/models/rl_module.py",
+        "            n = int(active[t])\n",
+        "            n = batch_size\n",
+        (f"{NAV_MODEL}::test_the_recurrent_loop_steps_only_the_rows_inside_their_sequence",),
+        "the navigation LSTM steps every row at every step, padding included",
+    ),
+    Fault(
+        "padding_put_back_shifted",
+        "dve_rllib/connectors/observation_padding.py",
+        "full[valid] = values[index[valid] - 1]",
+        "full[valid] = values[np.maximum(index[valid] - 2, 0)]",
+        (f"{PADDING}::test_set_aside_observations_give_rllibs_padded_batch",),
+        "the observations put back after batching land one step late",
     ),
 )
 
