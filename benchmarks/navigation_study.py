@@ -92,6 +92,17 @@ def next_run(states: Sequence[Mapping[str, Any]]) -> tuple[int, bool]:
     return index, len(set(counts)) == 1
 
 
+def sampled_env_steps(result: Mapping[str, Any]) -> int:
+    """Env steps an iteration's result reports: 0 if missing or NaN.
+
+    RLlib reports NaN for an iteration that received no sample (seen here
+    under load: an IMPALA iteration can end before the env runner's first
+    fragment arrives).
+    """
+    sampled = result.get("env_runners", {}).get("num_env_steps_sampled")
+    return int(sampled) if sampled is not None and math.isfinite(sampled) else 0
+
+
 def used_seconds(states: Sequence[Mapping[str, Any]]) -> float:
     """Wall time of every finished chunk (training, saving, evaluating) of every run.
 
@@ -348,7 +359,7 @@ def train_chunk(
         # min_time_s_per_iteration (10 s) and may overshoot a small chunk.
         while True:
             result = algo.train()
-            steps += int(result["env_runners"].get("num_env_steps_sampled") or 0)
+            steps += sampled_env_steps(result)
             if steps >= target:
                 break
         name = f"checkpoint_{len(state['evals']) + 1:04d}"

@@ -121,3 +121,10 @@ def test_a_resumed_study_refuses_other_settings(tmp_path):
     study.write_json(tmp_path / "runs" / "a3c-s0" / "state.json", saved)
     states = study.load_states(tmp_path, ["a3c"], [0, 1])
     assert states == [saved, study.new_run_state("a3c", 1)]
+
+
+def test_an_iteration_without_a_sample_counts_zero_env_steps():
+    assert study.sampled_env_steps({"env_runners": {"num_env_steps_sampled": 120.0}}) == 120
+    assert study.sampled_env_steps({"env_runners": {"num_env_steps_sampled": math.nan}}) == 0
+    assert study.sampled_env_steps({"env_runners": {}}) == 0
+    assert study.sampled_env_steps({}) == 0
