@@ -519,13 +519,19 @@ def main(argv: list[str] | None = None) -> int:
     import dve_rllib
     from dve_rllib.ray_local import start_local_head
 
+    # A kill (SIGTERM) ends the run through SystemExit and the finally below,
+    # which stops the Ray head; the chunk in progress is lost and redone on
+    # resume. Set before the head starts (start_local_head stops a head it was
+    # interrupted in starting) and again after ray.init, whose core worker
+    # installs a SIGTERM handler that aborts.
+    def exit_on_sigterm(number, frame):
+        sys.exit(128 + number)
+
+    signal.signal(signal.SIGTERM, exit_on_sigterm)
     head = start_local_head(num_cpus=2)
     try:
         ray.init(address=head.address, log_to_driver=False)
-        # A kill (SIGTERM) ends the run through the finally below, which stops
-        # the Ray head; the chunk in progress is lost and redone on resume. Set
-        # after ray.init, whose core worker installs a SIGTERM handler that aborts.
-        signal.signal(signal.SIGTERM, lambda number, frame: sys.exit(128 + number))
+        signal.signal(signal.SIGTERM, exit_on_sigterm)
         dve_rllib.register()
         while True:
             index, opens_round = next_run(states)

@@ -200,26 +200,33 @@ def start_local_head(num_cpus: int = 2, port: int | None = None, num_gpus: int =
     temp_dir = tempfile.mkdtemp(prefix="dve_ray_", dir="/tmp")
     token_authentication()
     env = {**os.environ, _HEAD_TAG: temp_dir}
-    completed = subprocess.run(
-        _ray_cli(
-            "start",
-            "--head",
-            f"--num-cpus={num_cpus}",
-            f"--num-gpus={num_gpus}",
-            f"--node-ip-address={LOOPBACK}",
-            f"--port={port}",
-            f"--temp-dir={temp_dir}",
-            "--include-dashboard=false",
-            "--disable-usage-stats",
-        ),
-        capture_output=True,
-        text=True,
-        env=env,
-    )
+    head = LocalHead(address=f"{LOOPBACK}:{port}", temp_dir=temp_dir)
+    try:
+        completed = subprocess.run(
+            _ray_cli(
+                "start",
+                "--head",
+                f"--num-cpus={num_cpus}",
+                f"--num-gpus={num_gpus}",
+                f"--node-ip-address={LOOPBACK}",
+                f"--port={port}",
+                f"--temp-dir={temp_dir}",
+                "--include-dashboard=false",
+                "--disable-usage-stats",
+            ),
+            capture_output=True,
+            text=True,
+            env=env,
+        )
+    except BaseException:
+        # Interrupted (a signal turned into SystemExit, KeyboardInterrupt):
+        # what `ray start` had started already would outlive this process.
+        head.stop()
+        raise
     if completed.returncode != 0:
-        shutil.rmtree(temp_dir, ignore_errors=True)
+        head.stop()
         raise RuntimeError(f"ray start failed:\n{completed.stdout}\n{completed.stderr}")
-    return LocalHead(address=f"{LOOPBACK}:{port}", temp_dir=temp_dir)
+    return head
 
 
 def _pids_of_head(temp_dir: str) -> list[int]:

@@ -139,3 +139,24 @@ def test_a_driver_with_the_token_connects(ray_cluster, tmp_path):
     completed = _driver(ray_cluster.address, _with_token(), tmp_path)
     assert completed.returncode == 0, completed.stderr[-2000:]
     assert "connected 7" in completed.stdout
+
+
+def test_a_head_start_interrupted_after_ray_start_leaves_no_process(monkeypatch):
+    """SIGTERM (as SystemExit) or Ctrl-C during start_local_head stops what `ray start` started."""
+    from dve_rllib import ray_local
+
+    real_run, started = subprocess.run, {}
+
+    def run_then_interrupt(args, **kwargs):
+        done = real_run(args, **kwargs)  # the head's processes are up now
+        started["temp_dir"] = next(a.split("=", 1)[1] for a in args if a.startswith("--temp-dir="))
+        started["pids"] = ray_local.LocalHead("unused", started["temp_dir"]).pids()
+        assert done.returncode == 0, done.stderr
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ray_local.subprocess, "run", run_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        ray_local.start_local_head(num_cpus=1)
+    assert started["pids"], "ray start left no process to stop"
+    assert not ray_local.LocalHead("unused", started["temp_dir"]).pids()
+    assert not Path(started["temp_dir"]).exists()
