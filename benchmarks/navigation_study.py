@@ -214,8 +214,8 @@ def verdict(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str], condit
     return (
         f"{head}After {steps} env steps per run, means over seeds ({conditions}): "
         + "; ".join(parts)
-        + ". Three seeds per method make this a coarse comparison; it says nothing of "
-        "the paper's AI2-THOR scale (millions of episodes)."
+        + f". {min(a['seeds'], b['seeds'])} seed(s) per method make this a coarse comparison; "
+        "it says nothing of the paper's AI2-THOR scale (millions of episodes)."
     )
 
 

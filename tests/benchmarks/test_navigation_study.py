@@ -87,12 +87,14 @@ def test_the_verdict_names_a_winner_only_where_the_seed_ranges_separate():
     a = {
         "method": "a3c",
         "env_steps": 5000,
+        "seeds": 3,
         "success": point(0.2, 0.1, 0.3, 0.1),
         "spl": point(0.10, 0.05, 0.15, 0.05),
     }
     b = {
         "method": "dve_a3c",
         "env_steps": 5000,
+        "seeds": 2,
         "success": point(0.6, 0.5, 0.7, 0.1),
         "spl": point(0.12, 0.08, 0.16, 0.04),
     }
@@ -102,6 +104,7 @@ def test_the_verdict_names_a_winner_only_where_the_seed_ranges_separate():
     )
     assert "val success 60.0% for Dynamic A3C against 20.0% for A3C: Dynamic A3C ahead" in text
     assert "val SPL 12.0% for Dynamic A3C against 10.0% for A3C: no measurable difference" in text
+    assert "2 seed(s) per method make this a coarse comparison" in text  # the fewer of the two
     same = {**b, "success": point(0.25, 0.2, 0.3, 0.05), "spl": a["spl"]}
     assert study.verdict([a, same], labels, "2 scenes").startswith("Null result. ")
     assert "Not enough finished rounds" in study.verdict([a], labels, "x")
