@@ -634,7 +634,7 @@ def all_files() -> dict[str, str]:
         config=_json(TABLE1_TINY_CONFIG),
     ) + _dump(table1_experiments())
     files["navigation_table.yaml"] = NAVIGATION_TABLE_HEADER.format(
-        title="The paper's navigation table: A3C and Dynamic A3C x seeds on AI2-THOR",
+        title="The paper's navigation table: every agent x seed on AI2-THOR",
         file="navigation_table.yaml",
         methods=", ".join(NAVIGATION_VARIANTS[k][0] for k in NAVIGATION_TABLE_METHODS),
         seeds=len(NAVIGATION_TABLE_SEEDS),

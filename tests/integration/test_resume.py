@@ -133,14 +133,22 @@ def adam_steps(checkpoint: Path) -> float:
     return float(optimizer["state"]["state"][0]["step"])
 
 
-def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tmp_path):
+def held_experiment(tmp_path: Path, spec: dict) -> tuple[Path, Path, list[str], Path]:
+    """(YAML file of `spec`, its experiment directory, the `rllib train` args, the hold file).
+
+    The hold file exists: a run started with it named is held (held_rllib.py).
+    """
     path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(SPEC))
+    path.write_text(yaml.safe_dump(spec))
     storage = tmp_path / "results"
-    experiment = storage / NAME
     train = ["train", "file", str(path), "--storage-path", str(storage)]
     hold_file = tmp_path / "hold"
     hold_file.touch()
+    return path, storage / NAME, train, hold_file
+
+
+def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tmp_path):
+    path, experiment, train, hold_file = held_experiment(tmp_path, SPEC)
     held_env = {**ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
     # The later runs name a hold file that does not exist: they are never held.
     env = {**ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")}
@@ -209,7 +217,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
         resumed.stdout
     )
     assert f"  trained {STOP_ITERATION} iteration(s), " in resumed.stdout
-    assert [p.name for p in storage.iterdir()] == [NAME]
+    assert [p.name for p in experiment.parent.iterdir()] == [NAME]
     assert trial_dirs(experiment) == [trial]  # the same trial
 
     after = rows_by_iteration(trial)
@@ -285,14 +293,6 @@ def files_of(experiment: Path) -> dict[str, tuple[int, int]]:
     return found
 
 
-def whole_json(path: Path) -> bool:
-    try:
-        json.loads(path.read_text())
-    except (OSError, ValueError):
-        return False
-    return True
-
-
 def nothing_recoverable(experiment: Path) -> str | None:
     """Why --resume may say nothing can be recovered at `experiment`, or None where it must resume.
 
@@ -327,13 +327,7 @@ def newest_recorded_checkpoint(experiment: Path) -> Path | None:
 
 
 def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_session, tmp_path):
-    path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(KILL_SPEC))
-    storage = tmp_path / "results"
-    experiment = storage / NAME
-    train = ["train", "file", str(path), "--storage-path", str(storage)]
-    hold_file = tmp_path / "hold"
-    hold_file.touch()
+    _, experiment, train, hold_file = held_experiment(tmp_path, KILL_SPEC)
     save_file = tmp_path / "hold-save"
     held = {hold_file.with_name("hold.held"), save_file.with_name("hold-save.held")}
     held_env = {**KILL_ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
