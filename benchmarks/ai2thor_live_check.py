@@ -27,9 +27,10 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from dve_rllib.envs.navigation import ai2thor_backend, task  # noqa: E402
-from dve_rllib.envs.navigation.env import NavigationEnv  # noqa: E402
-from dve_rllib.envs.navigation.lattice import HORIZONS, ROTATIONS, parse_key  # noqa: E402
+from dve_rllib.navigation import task  # noqa: E402
+from dve_rllib.navigation.backends.ai2thor import backend as ai2thor_backend  # noqa: E402
+from dve_rllib.navigation.env import NavigationEnv  # noqa: E402
+from dve_rllib.navigation.lattice import HORIZONS, ROTATIONS, parse_key  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

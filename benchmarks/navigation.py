@@ -56,7 +56,7 @@ MODEL = {"cnn_channels": [16, 32], "lstm_cell_size": 128, "max_seq_len": 30, "na
 
 def env_steps_per_second(env_config: dict, steps: int, repeats: int, seed: int = 0) -> dict:
     """Median env steps/s of random actions (episodes reset as they end)."""
-    from dve_rllib.envs.navigation.env import NavigationEnv, clear_backend_cache
+    from dve_rllib.navigation.env import NavigationEnv, clear_backend_cache
 
     clear_backend_cache()
     env = NavigationEnv(env_config)
@@ -99,7 +99,7 @@ def impala_config(algorithm: str, num_env_runners: int, num_envs: int = 4):
     the adaptation itself costs).
     """
     from dve_rllib import DVEIMPALAConfig
-    from dve_rllib.algorithms.savn import SAVNConfig
+    from dve_rllib.navigation.savn.algorithm import SAVNConfig
 
     config = SAVNConfig() if algorithm.startswith("SAVN") else DVEIMPALAConfig()
     if algorithm == "SAVN-no-inner-steps":
@@ -236,7 +236,7 @@ def write(report: dict, out: Path) -> None:
 
 def measure_backends(report: dict, args) -> None:
     """The env-only rates: MiniWorld, and its export read through ``savn_offline``."""
-    from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
+    from dve_rllib.navigation.backends.miniworld.export import export_savn_offline
 
     miniworld = {"backend": "miniworld", **FRAME, "scenes": SCENES, "room_types": ["kitchen"]}
     print("miniworld backend ...")
@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         import ray
 
         import dve_rllib
-        from dve_rllib.ray_local import start_local_head
+        from dve_rllib.local_ray.head import start_local_head
 
         head = start_local_head(num_cpus=2)
         try:

@@ -281,8 +281,8 @@ def check_plan(out: Path, plan: Mapping[str, Any]) -> None:
 
 def savn_name(scene: str) -> str:
     """SAVN's name of a MiniWorld scene (the export's folder): miniworld_kitchen_21 -> FloorPlan21_physics."""
-    from dve_rllib.envs.navigation import task
-    from dve_rllib.envs.navigation.miniworld_scenes import parse_scene_name
+    from dve_rllib.navigation import task
+    from dve_rllib.navigation.backends.miniworld.scenes import parse_scene_name
 
     return task.scene_name(*parse_scene_name(scene))
 
@@ -342,8 +342,8 @@ def train_chunk(
     state: dict[str, Any], data_dir: Path, run_dir: Path, target: int, eval_episodes: int
 ) -> None:
     """Trains one run to ``target`` env steps from its checkpoint, saves, evaluates on val."""
-    from dve_rllib.analysis.navigation_eval import evaluate_navigation
     from dve_rllib.experiments.build import build_algorithm_config, resolve_algorithm
+    from dve_rllib.navigation.evaluate import evaluate_navigation
 
     algorithm, settings = run_config(state["method"], state["seed"], data_dir)
     config = build_algorithm_config(
@@ -387,7 +387,7 @@ def train_chunk(
 
 def export_task(data_dir: Path) -> None:
     """The task's scenes in SAVN's offline format (frames only), once."""
-    from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
+    from dve_rllib.navigation.backends.miniworld.export import export_savn_offline
 
     wanted = [savn_name(s) for s in (*TRAIN_SCENES, *VAL_SCENES)]
     if all((data_dir / name / "images.hdf5").is_file() for name in wanted):
@@ -517,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
     import ray
 
     import dve_rllib
-    from dve_rllib.ray_local import start_local_head
+    from dve_rllib.local_ray.head import start_local_head
 
     # A kill (SIGTERM) ends the run through SystemExit and the finally below,
     # which stops the Ray head; the chunk in progress is lost and redone on

@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     import ray
 
     import dve_rllib
-    from dve_rllib.ray_local import loopback_environment, start_local_head
+    from dve_rllib.local_ray.head import loopback_environment, start_local_head
 
     loopback_environment()
     dve_rllib.register()

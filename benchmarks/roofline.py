@@ -1,6 +1,6 @@
 """Plain-torch upper bound on PPO training throughput for this project's RLModule.
 
-No Ray, no RLlib training stack: :class:`dve_rllib.models.rl_module.ActorCriticRLModule`
+No Ray, no RLlib training stack: :class:`dve_rllib.models.actor_critic.ActorCriticRLModule`
 is built directly on ProcGen's spaces (64x64x3 uint8 frames, 15 actions) and
 one PPO iteration of E envs x T steps (F = E * T frames) is timed phase by
 phase, in one process and one thread pool:
@@ -159,7 +159,7 @@ def _build_module(model_config: dict[str, Any] | None, dtype: str, seq_len: int)
     import gymnasium as gym
     import numpy as np
 
-    from dve_rllib.models.rl_module import ActorCriticRLModule
+    from dve_rllib.models.actor_critic import ActorCriticRLModule
 
     cfg = {**(model_config or {}), "cnn_compute_dtype": dtype, "max_seq_len": seq_len}
     return ActorCriticRLModule(
@@ -696,7 +696,7 @@ def _navigation_spaces(visual: dict[str, Any]):
 
 
 def _build_navigation_module(setting: dict[str, Any], inference_only: bool = False):
-    from dve_rllib.models.rl_module import ActorCriticRLModule
+    from dve_rllib.models.actor_critic import ActorCriticRLModule
 
     obs_space, action_space = _navigation_spaces(setting["visual"])
     return ActorCriticRLModule(
@@ -902,7 +902,7 @@ def navigation_env_config(path: str, data_dir: str | None = None) -> dict[str, A
 
 def measure_navigation_env(env_config: dict[str, Any], steps: int, repeats: int, seed: int = 0):
     """The env alone: median s per step of random actions (resets included) after a warm-up."""
-    from dve_rllib.envs.navigation.env import NavigationEnv, clear_backend_cache
+    from dve_rllib.navigation.env import NavigationEnv, clear_backend_cache
 
     clear_backend_cache()
     env = NavigationEnv(env_config)
@@ -988,7 +988,7 @@ def run_navigation(
     report: dict[str, Any] = {"paths": {}}
     with tempfile.TemporaryDirectory(prefix="dve_nav_roofline_") as data_dir:
         if "savn_offline" in paths:
-            from dve_rllib.envs.navigation.miniworld_export import export_savn_offline
+            from dve_rllib.navigation.backends.miniworld.export import export_savn_offline
 
             log("exporting the MiniWorld scenes in SAVN's offline format ...")
             export_savn_offline(
@@ -1047,7 +1047,7 @@ def _train_navigation_rounds(
     import torch
 
     import dve_rllib
-    from dve_rllib.ray_local import start_local_head
+    from dve_rllib.local_ray.head import start_local_head
 
     head = start_local_head(num_cpus=2 * len(paths))
     algos: dict[str, Any] = {}

@@ -1,9 +1,9 @@
 """Value prediction error and policy-gradient variance of PPO, DVE and Sparse DVE critics.
 
-Trains each variant on the multi-scene testbed (``dve_rllib.envs.testbed``)
+Trains each variant on the multi-scene testbed (``dve_rllib.testbed.env``)
 for several seeds with DVEPPO and measures every agent exactly, under its own
 current policy, at checkpoints during training
-(``dve_rllib.analysis.testbed_study``): Theorem 1's value prediction error
+(``dve_rllib.testbed.study``): Theorem 1's value prediction error
 epsilon, the best error of a critic of the current observation only, and the
 total variance of the minibatch policy gradient with the agent's critic, the
 exact V(h, M) and no baseline as baselines. Checkpoints during training,
@@ -78,13 +78,13 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
 
     from dve_rllib.analysis.outputs import json_bytes, write_file
-    from dve_rllib.analysis.testbed_study import (
+    from dve_rllib.testbed.env import optimal_return, resolve_testbed_config
+    from dve_rllib.testbed.study import (
         DEFAULT_TRAINING,
         METRICS,
         run_study,
         summary_table,
     )
-    from dve_rllib.envs.testbed import optimal_return, resolve_testbed_config
 
     spec = resolve_testbed_config(args.env_config)
     best = optimal_return(args.env_config, DEFAULT_TRAINING["gamma"])

@@ -442,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import ray
 
-    from dve_rllib.ray_local import start_local_head
+    from dve_rllib.local_ray.head import start_local_head
 
     # Logical CPUs: each variant's env runners hold theirs while the others train.
     num_cpus = max(args.num_cpus, args.env_runners * len(args.variants))

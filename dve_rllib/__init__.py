@@ -25,6 +25,7 @@ __all__ = [
     "SAVN",
     "SAVNConfig",
     "register",
+    "register_envs",
 ]
 __version__ = "0.1.0"
 
@@ -50,13 +51,29 @@ def _register_names() -> None:
 
     from dve_rllib.algorithms.dve_impala import DVEIMPALA
     from dve_rllib.algorithms.dve_ppo import DVEPPO
-    from dve_rllib.algorithms.savn import SAVN
-    from dve_rllib.envs import register_envs
-
+    from dve_rllib.navigation.savn.algorithm import SAVN
     register_envs()
     register_trainable("DVEPPO", DVEPPO)
     register_trainable("DVEIMPALA", DVEIMPALA)
     register_trainable("SAVN", SAVN)
+
+
+def register_envs() -> None:
+    """Registers the env creators with Tune's registry: "procgen", "dve_testbed", "navigation".
+
+    The "procgen" creator returns a ``ProcgenVectorEnv`` when the config has
+    ``num_envs`` (RLlib's ``gym_env_vectorize_mode="vector_entry_point"``)
+    and a ``ProcgenEnv`` otherwise.
+    """
+    from ray.tune.registry import register_env
+
+    from dve_rllib.navigation.env import make_navigation_env
+    from dve_rllib.procgen.env import make_procgen
+    from dve_rllib.testbed.env import MultiSceneTestbed
+
+    register_env("procgen", make_procgen)
+    register_env("dve_testbed", MultiSceneTestbed)
+    register_env("navigation", make_navigation_env)
 
 
 def _register_names_for_this_job() -> None:
@@ -68,7 +85,11 @@ def _register_names_for_this_job() -> None:
 
 def __getattr__(name: str) -> Any:
     # The algorithm imports RLlib; load it only when asked for.
-    if name in __all__ and name != "register":
+    if name in ("SAVN", "SAVNConfig"):
+        from dve_rllib.navigation.savn import algorithm
+
+        return getattr(algorithm, name)
+    if name in __all__ and name not in ("register", "register_envs"):
         from dve_rllib import algorithms
 
         return getattr(algorithms, name)

@@ -126,7 +126,7 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "ray.tune.registry",
         "_global_registry",
         "constant",
-        "dve_rllib/experiments/build.py, dve_rllib/envs/probe.py (tune_env_creator())",
+        "dve_rllib/experiments/build.py, dve_rllib/algorithms/env_probe.py (tune_env_creator())",
         "Tune has no public lookup of a registered env creator; RLlib's env "
         "runners make the same calls",
     ),
@@ -134,7 +134,7 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "ray._private.ray_constants",
         "ENABLE_RAY_CLUSTER",
         "constant",
-        "dve_rllib/ray_local.py (loopback_environment(), only if Ray is imported already)",
+        "dve_rllib/local_ray/head.py (loopback_environment(), only if Ray is imported already)",
         "Ray reads RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER into it once, at import; a "
         "process that imported Ray before would still leave loopback",
     ),
@@ -142,14 +142,14 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "ray._raylet",
         "Config",
         "constant",
-        "dve_rllib/ray_local.py (_refresh_ray_auth_settings(), if Ray is imported)",
+        "dve_rllib/local_ray/head.py (_refresh_ray_auth_settings(), if Ray is imported)",
         "re-reads RAY_AUTH_MODE set after Ray's import (Config.initialize)",
     ),
     PrivateName(
         "ray._raylet",
         "AuthenticationTokenLoader",
         "constant",
-        "dve_rllib/ray_local.py (_refresh_ray_auth_settings(), if Ray is imported)",
+        "dve_rllib/local_ray/head.py (_refresh_ray_auth_settings(), if Ray is imported)",
         "drops the token Ray cached before the project set RAY_AUTH_TOKEN_PATH",
     ),
     PrivateName(

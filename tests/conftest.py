@@ -1,6 +1,6 @@
 """Shared fixtures: a local 2-CPU Ray cluster that listens on 127.0.0.1 only.
 
-The session starts its own head (``dve_rllib.ray_local``, as
+The session starts its own head (``dve_rllib.local_ray.head``, as
 cluster/start_local.sh does) and stops it at the end; tests connect by
 address. ``tests/integration/test_ray_cluster.py`` checks that every Ray
 port is on loopback and that a driver without the session's token is
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.ray_local import loopback_environment, start_local_head, token_authentication
+from dve_rllib.local_ray.head import loopback_environment, start_local_head, token_authentication
 
 # One OpenMP/BLAS thread in this process and the ones it spawns (Ray's workers
 # already get one): the tests' models are tiny, and on the 2 cores that the
@@ -111,14 +111,14 @@ def tiny_checkpoint(ray_cluster, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def write_tiny_savn_dataset():
-    """``write_tiny_dataset`` of tests/envs/navigation/savn_tiny_data.py, for tests outside that folder.
+    """``write_tiny_dataset`` of tests/navigation/savn_tiny_data.py, for tests outside that folder.
 
     That folder is no package (its tests import ``savn_tiny_data`` by name), so the
     file is loaded by path once, under the same module name those tests use.
     """
     module = sys.modules.get("savn_tiny_data")
     if module is None:
-        path = Path(__file__).parent / "envs" / "navigation" / "savn_tiny_data.py"
+        path = Path(__file__).parent / "navigation" / "savn_tiny_data.py"
         spec = importlib.util.spec_from_file_location("savn_tiny_data", path)
         module = importlib.util.module_from_spec(spec)
         sys.modules["savn_tiny_data"] = module

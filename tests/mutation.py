@@ -52,11 +52,11 @@ HEADS = "tests/models/test_value_heads.py"
 PPO2 = "tests/algorithms/test_ppo2_learner.py"
 REWARDS = "tests/connectors/test_reward_normalization.py"
 SCHEDULE = "tests/algorithms/test_cc_schedule.py"
-NAV_ENV = "tests/envs/navigation/test_navigation_env.py"
-NAV_TASK = "tests/envs/navigation/test_navigation_task.py"
-SAVN_MATHS = "tests/models/test_savn_adaptation.py"
-SAVN_MODULE = "tests/models/test_savn_module.py"
-NAV_MODEL = "tests/models/test_navigation_encoder.py"
+NAV_ENV = "tests/navigation/test_navigation_env.py"
+NAV_TASK = "tests/navigation/test_navigation_task.py"
+SAVN_MATHS = "tests/navigation/savn/test_adaptation.py"
+SAVN_MODULE = "tests/navigation/savn/test_module.py"
+NAV_MODEL = "tests/navigation/test_navigation_module.py"
 PADDING = "tests/connectors/test_observation_padding.py"
 
 _IMPALA_LOSS = '''    """IMPALA's V-trace actor-critic loss + L_CC when it is on."""
@@ -194,7 +194,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "partitions_overlap",
-        "dve_rllib/envs/navigation/env.py",
+        "dve_rllib/navigation/env.py",
         "return scenes[bounds[part] : bounds[part + 1]]",
         "return scenes[bounds[part] : bounds[part + 1] + 1]",
         (f"{NAV_ENV}::test_partition_mode_gives_disjoint_scene_sets",),
@@ -202,7 +202,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "runners_share_a_slot",
-        "dve_rllib/envs/navigation/env.py",
+        "dve_rllib/navigation/env.py",
         "return min(max(int(worker_index) - 1, 0), slots - 1), slots",
         "return 0, slots",
         (f"{NAV_ENV}::test_partition_mode_gives_disjoint_scene_sets",),
@@ -210,7 +210,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "spl_path_in_edges",
-        "dve_rllib/envs/navigation/lattice.py",
+        "dve_rllib/navigation/lattice.py",
         "frontier = deque([(start, 1)])",
         "frontier = deque([(start, 0)])",
         (
@@ -221,7 +221,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "spl_formula_in_edges",
-        "dve_rllib/envs/navigation/metrics.py",
+        "dve_rllib/navigation/metrics.py",
         "return float(shortest_path_length) / float(max(path_length, shortest_path_length))",
         "return float(shortest_path_length - 1) / float(max(path_length, shortest_path_length))",
         (f"{NAV_TASK}::test_spl_by_hand",),
@@ -229,7 +229,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "savn_inner_step_ascends",
-        "dve_rllib/models/savn_adaptation.py",
+        "dve_rllib/navigation/savn/adaptation.py",
         "name: p if g is None else p - lr * g",
         "name: p if g is None else p + lr * g",
         (f"{SAVN_MATHS}::test_two_inner_steps_by_hand",),
@@ -237,7 +237,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "savn_meta_gradient_cut",
-        "dve_rllib/models/savn_module.py",
+        "dve_rllib/navigation/savn/module.py",
         "params = self.inner_step(params, latent[0], logits[0], create_graph=meta_gradient)",
         "params = self.inner_step(params, latent[0], logits[0], create_graph=False)",
         (f"{SAVN_MODULE}::test_one_update_moves_the_learned_loss_and_the_initial_weights",),
@@ -245,7 +245,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "savn_runner_does_not_adapt",
-        "dve_rllib/models/savn_module.py",
+        "dve_rllib/navigation/savn/module.py",
         "adaptation.params = {n: p.detach().requires_grad_() for n, p in new.items()}",
         "adaptation.params = {n: p.detach().requires_grad_() for n, p in adaptation.params.items()}",
         (
@@ -255,7 +255,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "nav_loop_steps_padding",
-        "dve_rllib/models/rl_module.py",
+        "dve_rllib/models/actor_critic.py",
         "            n = int(active[t])\n",
         "            n = batch_size\n",
         (f"{NAV_MODEL}::test_the_recurrent_loop_steps_only_the_rows_inside_their_sequence",),

@@ -13,11 +13,13 @@ RAY_FREE = (
     "dve_rllib.losses",
     "dve_rllib.models.value_heads",
     "dve_rllib.models.columns",
-    "dve_rllib.metrics",
+    "dve_rllib.episode_metrics",
     "dve_rllib.variants",
     "dve_rllib.options",
-    "dve_rllib.envs",
-    "dve_rllib.envs.probe",  # imports Ray inside its functions only
+    "dve_rllib.procgen.env",
+    "dve_rllib.testbed.env",
+    "dve_rllib.navigation.env",
+    "dve_rllib.algorithms.env_probe",  # imports Ray inside its functions only
     "dve_rllib.tuned_examples",
 )
 
@@ -62,9 +64,10 @@ def test_package_attributes_load_lazily():
             ("dve_rllib.analysis", "dve_rllib.cli", "dve_rllib.experiments"),
         ),
         ("dve_rllib.models", ("dve_rllib.algorithms", "dve_rllib.analysis", "dve_rllib.cli")),
-        ("dve_rllib.envs", ("dve_rllib.models", "dve_rllib.algorithms")),
+        ("dve_rllib.procgen.env", ("dve_rllib.models", "dve_rllib.algorithms")),
+        ("dve_rllib.navigation.env", ("dve_rllib.models", "dve_rllib.algorithms")),
         ("dve_rllib.analysis.results", ("dve_rllib.cli",)),
-        ("dve_rllib.analysis.testbed_study", ("dve_rllib.cli",)),
+        ("dve_rllib.testbed.study", ("dve_rllib.cli",)),
     ],
 )
 def test_layers_import_only_downwards(module, forbidden):

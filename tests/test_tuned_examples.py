@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from dve_rllib import experiments, options, variants
-from dve_rllib.envs.navigation import task
+from dve_rllib.navigation import task
 from dve_rllib.tuned_examples import EXAMPLES_DIR, example_names, example_path, generate
 
 TUNED = Path(__file__).resolve().parents[1] / "tuned_examples"

@@ -7,8 +7,7 @@ import warnings
 from collections.abc import Mapping
 from typing import Any
 
-from dve_rllib.checks import is_number
-from dve_rllib.options import OLD_MODEL_CONFIG_KEYS
+from dve_rllib.options import OLD_MODEL_CONFIG_KEYS, is_number
 
 _OLD_KEY_OF = {new: old for old, new in OLD_MODEL_CONFIG_KEYS.items()}
 

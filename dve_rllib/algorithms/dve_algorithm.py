@@ -22,8 +22,8 @@ from ray.rllib.utils.metrics import (
     NUM_ENV_STEPS_SAMPLED,
 )
 
-from dve_rllib.envs.probe import env_creation_error
-from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
+from dve_rllib.algorithms.env_probe import env_creation_error
+from dve_rllib.episode_metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
 
 logger = logging.getLogger(__name__)
 
@@ -37,7 +37,7 @@ RESULTS_KEY = "dve"
 #: every time leaves IMPALA iterating at 0 env steps forever; a
 #: restart that works takes seconds, so 60 s of none is a dead run. The
 #: trial then fails within that plus one iteration and the env probe's
-#: timeout (dve_rllib.envs.probe.ENV_PROBE_TIMEOUT_S).
+#: timeout (dve_rllib.algorithms.env_probe.ENV_PROBE_TIMEOUT_S).
 NO_ENV_RUNNER_LIMIT_S = 60.0
 NO_ENV_RUNNER_MIN_ITERATIONS = 3
 
@@ -150,7 +150,7 @@ class DVEAlgorithmMixin:
         it before unpickling anything. A checkpoint written straight to a
         remote filesystem (a URI) is not signed: Tune writes locally first.
         """
-        from dve_rllib.checkpoint_manifest import write_manifest
+        from dve_rllib.checkpoint.manifest import write_manifest
 
         written = super().save_to_path(
             path, state=state, filesystem=filesystem, use_msgpack=use_msgpack

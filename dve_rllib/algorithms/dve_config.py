@@ -21,8 +21,14 @@ from dve_rllib.algorithms.config_checks import (
     is_finite_number,
     renamed_arguments,
 )
-from dve_rllib.checks import is_int
-from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, OLD_DVE_ARGUMENTS, SCHEDULES, VALUE_HEADS
+from dve_rllib.options import (
+    DVE_DEFAULTS,
+    MU_INPUTS,
+    OLD_DVE_ARGUMENTS,
+    SCHEDULES,
+    VALUE_HEADS,
+    is_int,
+)
 
 
 class DVEConfigMixin:
@@ -184,7 +190,7 @@ class DVEConfigMixin:
         return pipeline
 
     def get_default_rl_module_spec(self) -> RLModuleSpec:
-        from dve_rllib.models.rl_module import ActorCriticRLModule
+        from dve_rllib.models.actor_critic import ActorCriticRLModule
 
         return RLModuleSpec(module_class=ActorCriticRLModule)
 

@@ -145,6 +145,6 @@ class PPO2Config(PPOConfig):
 
     @override(PPOConfig)
     def get_default_rl_module_spec(self) -> RLModuleSpec:
-        from dve_rllib.models.rl_module import ActorCriticRLModule
+        from dve_rllib.models.actor_critic import ActorCriticRLModule
 
         return RLModuleSpec(module_class=ActorCriticRLModule)

@@ -3,7 +3,7 @@
 :func:`evaluate` (``rllib evaluate``) takes a checkpoint, or a trial
 directory (its latest checkpoint). A DVEPPO checkpoint plays episodes on
 the training levels or on unseen test levels (the level split of
-``dve_rllib.envs``) and reports mean total reward, mean episode length and
+``dve_rllib.procgen``) and reports mean total reward, mean episode length and
 navigation efficiency (mean reward / mean length; Table 1 shows it x 1e-2),
 optionally per level, and can write episodes as a GIF with the attention
 weights alpha drawn beside the frames. A checkpoint of another RLlib
@@ -11,7 +11,7 @@ algorithm is restored with RLlib's ``Algorithm.from_checkpoint`` and
 evaluated with ``Algorithm.evaluate`` on its own env and evaluation config
 (:func:`evaluate_with_rllib`). A checkpoint trained on the navigation env
 (SAVN's task, env name "navigation") is evaluated on a split, val or test,
-by ``dve_rllib.analysis.navigation_eval.evaluate_navigation``.
+by ``dve_rllib.navigation.evaluate.evaluate_navigation``.
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from dve_rllib.analysis.checkpoints import CheckpointInfo, read_checkpoint, resolve_checkpoint
 from dve_rllib.analysis.errors import AnalysisError, require_positive
 from dve_rllib.analysis.outputs import check_out_file, json_bytes, write_file
-from dve_rllib.analysis.rollouts import level_env_config
-from dve_rllib.metrics import Episode, summarize, summarize_per_level
+from dve_rllib.checkpoint.loading import CheckpointInfo, read_checkpoint, resolve_checkpoint
+from dve_rllib.episode_metrics import Episode, summarize, summarize_per_level
+from dve_rllib.procgen.evaluate import level_env_config
 
 DEFAULT_LEVELS = "test"
 DEFAULT_NUM_ENVS = 8
@@ -59,7 +59,7 @@ def evaluate(
     DVEPPO: ``levels`` "train" or "test" (default), ``num_envs`` games in
     parallel (default 8), actions sampled if ``explore`` else the most
     likely one, ``seed`` for the level sequence and the actions; the report
-    holds the metrics of ``dve_rllib.metrics.summarize``, per level too if
+    holds the metrics of ``dve_rllib.episode_metrics.summarize``, per level too if
     ``per_level``; ``gif`` gets the first ``gif_episodes`` episodes.
     ``progress(done, total)`` is called after each episode. Another
     algorithm: :func:`evaluate_with_rllib`, which takes ``episodes``,
@@ -79,7 +79,7 @@ def evaluate(
     info = read_checkpoint(resolve_checkpoint(checkpoint))
     check_options(info, split=split, levels=levels, per_level=per_level, gif=gif is not None)
     if is_navigation_checkpoint(info):
-        from dve_rllib.analysis.navigation_eval import DEFAULT_SPLIT, evaluate_navigation
+        from dve_rllib.navigation.evaluate import DEFAULT_SPLIT, evaluate_navigation
 
         return evaluate_navigation(
             info,
@@ -162,7 +162,7 @@ def check_options(
             )
         return
     if split is not None:
-        from dve_rllib.analysis.navigation_eval import NAVIGATION_ENV
+        from dve_rllib.navigation.evaluate import NAVIGATION_ENV
 
         levels_hint = (
             "; its level sets are chosen with levels (train or test)" if info.is_dveppo else ""
@@ -176,7 +176,7 @@ def check_options(
 
 def is_navigation_checkpoint(info: CheckpointInfo) -> bool:
     """Whether a checkpoint trained on the navigation env (see ``navigation_eval``)."""
-    from dve_rllib.analysis.navigation_eval import is_navigation_checkpoint as is_navigation
+    from dve_rllib.navigation.evaluate import is_navigation_checkpoint as is_navigation
 
     return is_navigation(info)
 
@@ -193,7 +193,7 @@ def _evaluate_dveppo(
     gif_episodes: int,
     progress: Callable[[int, int], None] | None,
 ) -> tuple[dict[str, Any], bytes | None]:
-    from dve_rllib.analysis.rollouts import load_agent, play_episodes
+    from dve_rllib.procgen.evaluate import load_agent, play_episodes
 
     agent = load_agent(info.path)
     env_config = level_env_config(agent.env_config, levels)
@@ -321,7 +321,7 @@ def _connected_ray() -> Iterator[None]:
     """The connected Ray cluster, else a local instance on 127.0.0.1 until the block ends."""
     import ray
 
-    from dve_rllib.ray_local import LOOPBACK, loopback_environment
+    from dve_rllib.local_ray.head import LOOPBACK, loopback_environment
 
     if ray.is_initialized():
         yield

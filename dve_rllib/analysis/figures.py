@@ -23,8 +23,8 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from dve_rllib.analysis.mixtures import MixtureSelection
-    from dve_rllib.analysis.rollouts import EpisodeRecord
     from dve_rllib.analysis.true_values import TrueValues
+    from dve_rllib.procgen.evaluate import EpisodeRecord
 
 #: Frames of a frame grid are GRID_PAD pixels apart, under a GRID_HEADER-pixel title.
 GRID_PAD = 2

@@ -40,7 +40,7 @@ import pandas as pd
 
 from dve_rllib.analysis.errors import AnalysisError
 from dve_rllib.analysis.outputs import figure_png, markdown_table, prepare_out_dir, write_files
-from dve_rllib.metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
+from dve_rllib.episode_metrics import NAV_EFFICIENCY_DISPLAY_SCALE, navigation_efficiency
 from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANTS, game_class, variant_of
 
 LEVELS = ("test", "train")

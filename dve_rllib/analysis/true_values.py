@@ -41,7 +41,7 @@ from dve_rllib.analysis.threads import single_threaded
 if TYPE_CHECKING:
     import torch
 
-    from dve_rllib.analysis.rollouts import Agent, EpisodeRecord
+    from dve_rllib.procgen.evaluate import Agent, EpisodeRecord
 
 #: The arrays of a true-values file (``rllib analyze true-values``), all required.
 TRUE_VALUES_ARRAYS: tuple[str, ...] = (
@@ -89,7 +89,7 @@ def estimate_true_values(
     before the long part. AnalysisError (naming the argument or path) for
     bad input, before anything is played where it can be told beforehand.
     """
-    from dve_rllib.analysis.rollouts import load_agent
+    from dve_rllib.procgen.evaluate import load_agent
 
     require_positive(
         levels=levels,
@@ -243,7 +243,7 @@ def single_level_env_config(env_config: dict[str, Any], level_seed: int) -> dict
 
 def level_time_limit(env_config: dict[str, Any]) -> int:
     """The step limit of the agent's game (to tell truncated from terminated episodes)."""
-    from dve_rllib.envs import procgen_time_limit
+    from dve_rllib.procgen.env import procgen_time_limit
 
     mode = env_config.get("distribution_mode")
     return procgen_time_limit(
@@ -301,7 +301,7 @@ def compute_true_values(
     import torch
     from tqdm import tqdm
 
-    from dve_rllib.analysis.rollouts import play_episodes
+    from dve_rllib.procgen.evaluate import play_episodes
 
     env_config = agent.env_config
     gamma = float(agent.config["gamma"])

@@ -447,7 +447,7 @@ ANALYSES: tuple[Analysis, ...] = (
                 "from the variant, e.g. A3C, Dynamic A3C (Sparse DVE))",
             ),
         ),
-        function="dve_rllib.analysis.navigation_eval:select_and_test",
+        function="dve_rllib.navigation.evaluate:select_and_test",
         positional=("trials", "out"),
         keywords={
             "episodes": "episodes",
@@ -522,7 +522,7 @@ def _loaded_checkpoints(args: argparse.Namespace) -> list[Path]:
     A path that is no checkpoint gives none: the analysis names that problem
     itself, in its own order (its --out first), before it unpickles anything.
     """
-    from dve_rllib.analysis.checkpoints import checkpoints_under, ctor_file_name, resolve_checkpoint
+    from dve_rllib.checkpoint.loading import checkpoints_under, ctor_file_name, resolve_checkpoint
 
     if getattr(args, "checkpoint", None) is not None:
         try:

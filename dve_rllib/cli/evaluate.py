@@ -117,17 +117,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``rllib evaluate``: prints the report; AnalysisError propagates to ``rllib``."""
-    from dve_rllib.analysis.checkpoints import (
-        check_checkpoint_files,
-        read_checkpoint,
-        resolve_checkpoint,
-    )
     from dve_rllib.analysis.evaluate import (
         DEFAULT_EPISODES,
         DEFAULT_LEVELS,
         check_options,
         evaluate,
         is_navigation_checkpoint,
+    )
+    from dve_rllib.checkpoint.loading import (
+        check_checkpoint_files,
+        read_checkpoint,
+        resolve_checkpoint,
     )
 
     checkpoint = resolve_checkpoint(args.checkpoint)

@@ -1,12 +1,12 @@
 """``rllib navigation export-miniworld|time-miniworld|import-savn-weights``: SAVN's task from a shell.
 
 ``export-miniworld --out DIR --scenes ...`` writes MiniWorld scenes in SAVN's
-offline format (``dve_rllib.envs.navigation.miniworld_export``), so that
+offline format (``dve_rllib.navigation.backends.miniworld.export``), so that
 the "savn_offline" backend, or SAVN's own code, reads them as it reads
 SAVN's data. ``time-miniworld`` times building one scene and rendering
 all its frames. ``import-savn-weights WEIGHTS --out DIR`` writes SAVN's
 published agents as checkpoints that ``rllib evaluate`` reads
-(``dve_rllib.experiments.savn_import``). The parser imports neither Ray nor
+(``dve_rllib.navigation.savn.pretrained``). The parser imports neither Ray nor
 MiniWorld.
 """
 
@@ -162,7 +162,7 @@ def _frame_size_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _backend(args: argparse.Namespace):
     """The MiniWorld backend of the frame size asked for; UsageError for a bad size."""
-    from dve_rllib.envs.navigation.miniworld_backend import MiniWorldBackend
+    from dve_rllib.navigation.backends.miniworld.backend import MiniWorldBackend
 
     config = {"frame_width": args.frame_width, "frame_height": args.frame_height}
     try:
@@ -173,7 +173,7 @@ def _backend(args: argparse.Namespace):
 
 def _check_egl() -> bool:
     """False (with one error line) if MiniWorld cannot render on this machine."""
-    from dve_rllib.envs.navigation.miniworld_backend import check_egl
+    from dve_rllib.navigation.backends.miniworld.backend import check_egl
 
     try:
         check_egl()
@@ -184,7 +184,10 @@ def _check_egl() -> bool:
 
 
 def export_miniworld(args: argparse.Namespace) -> int:
-    from dve_rllib.envs.navigation.miniworld_export import expand_scene_names, export_savn_offline
+    from dve_rllib.navigation.backends.miniworld.export import (
+        expand_scene_names,
+        export_savn_offline,
+    )
 
     out_dir = args.out
     try:
@@ -208,7 +211,7 @@ def export_miniworld(args: argparse.Namespace) -> int:
 
 
 def time_miniworld(args: argparse.Namespace) -> int:
-    from dve_rllib.envs.navigation.miniworld_scenes import parse_scene_name
+    from dve_rllib.navigation.backends.miniworld.scenes import parse_scene_name
 
     try:
         parse_scene_name(args.scene)
@@ -235,10 +238,10 @@ def time_miniworld(args: argparse.Namespace) -> int:
 
 
 def import_savn_weights(args: argparse.Namespace) -> int:
-    from dve_rllib.experiments import output
+    from dve_rllib.experiments import console as output
     from dve_rllib.experiments.files import parse_json_option
-    from dve_rllib.experiments.savn_import import import_savn_weights as write_checkpoint
-    from dve_rllib.models.savn_weights import SavnWeightsError
+    from dve_rllib.navigation.savn.pretrained import import_savn_weights as write_checkpoint
+    from dve_rllib.navigation.savn.weights import SavnWeightsError
 
     output.quiet_logs()  # RLlib's deprecation note on building any RLModule
     overrides = parse_json_option(args.config, "--config") if args.config else None

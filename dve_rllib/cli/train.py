@@ -33,7 +33,8 @@ from dve_rllib.cli.common import (
     print_error,
     print_warning,
 )
-from dve_rllib.experiments import output, report, runner
+from dve_rllib.experiments import console as output
+from dve_rllib.experiments import report, runner
 from dve_rllib.experiments.files import load_yaml, parse_json_option
 
 #: The source named in messages about an experiment given by --algo/--env.

@@ -241,7 +241,7 @@ def run(
     if ray.is_initialized():
         problem = runner.resource_problem([item], ray.cluster_resources(), "the Ray cluster has")
         if problem:
-            from dve_rllib.experiments.output import print_warning
+            from dve_rllib.experiments.console import print_warning
 
             print_warning(f"{problem} (waiting for the cluster to grow)")
     else:

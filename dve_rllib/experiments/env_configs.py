@@ -56,7 +56,7 @@ def absolute_env_paths(env: str, config: Mapping[str, Any], cwd: str | None = No
             return env_config
         converted = {k: absolute(v) if k in keys else v for k, v in env_config.items()}
         if env == "navigation" and converted.get("backend") == "savn_offline":
-            from dve_rllib.envs.navigation.env import DEFAULT_CONFIG
+            from dve_rllib.navigation.env import DEFAULT_CONFIG
 
             converted.setdefault("data_dir", absolute(DEFAULT_CONFIG["data_dir"]))
         return converted
@@ -104,7 +104,7 @@ def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
 
 
 def _procgen(env_config: Mapping[str, Any]) -> None:
-    from dve_rllib.envs.procgen import PROCGEN_GAMES, check_procgen_config
+    from dve_rllib.procgen.env import PROCGEN_GAMES, check_procgen_config
 
     name = env_config.get("env_name")
     if isinstance(name, str) and name not in PROCGEN_GAMES:
@@ -118,16 +118,16 @@ def _procgen(env_config: Mapping[str, Any]) -> None:
 
 
 def _testbed(env_config: Mapping[str, Any]) -> None:
-    from dve_rllib.envs.testbed import resolve_testbed_config
+    from dve_rllib.testbed.env import resolve_testbed_config
 
     resolve_testbed_config(env_config)
 
 
 def _navigation(env_config: Mapping[str, Any]) -> None:
     """What `NavigationEnv.__init__` checks before it builds its backend, and the paths."""
-    from dve_rllib.checks import resolve_options
-    from dve_rllib.envs.navigation import task
-    from dve_rllib.envs.navigation.env import (
+    from dve_rllib.navigation import task
+    from dve_rllib.navigation.backends.offline.format import check_data_dir
+    from dve_rllib.navigation.env import (
         BACKEND_MODULES,
         DEFAULT_CONFIG,
         SCENE_SAMPLING,
@@ -135,7 +135,7 @@ def _navigation(env_config: Mapping[str, Any]) -> None:
         TARGET_SAMPLING,
         check_choice,
     )
-    from dve_rllib.envs.navigation.savn_format import check_data_dir
+    from dve_rllib.options import resolve_options
 
     merged = resolve_options(env_config, DEFAULT_CONFIG, unknown="keep")
     backend = merged["backend"]

@@ -16,10 +16,10 @@ import re
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from dve_rllib.envs.probe import env_creation_error
+from dve_rllib.algorithms.env_probe import env_creation_error
 from dve_rllib.experiments.build import PreparedExperiment
+from dve_rllib.experiments.console import print_error
 from dve_rllib.experiments.files import ExperimentSpec
-from dve_rllib.experiments.output import print_error
 
 if TYPE_CHECKING:
     from ray.tune import Result, ResultGrid

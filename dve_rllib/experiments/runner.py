@@ -22,8 +22,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from dve_rllib.experiments.build import PreparedExperiment
+from dve_rllib.experiments.console import print_warning
 from dve_rllib.experiments.errors import ExperimentError
-from dve_rllib.experiments.output import print_warning
 from dve_rllib.experiments.report import EPISODE_GROUPS, display_key, finite, flat_keys, lookup
 
 if TYPE_CHECKING:
@@ -84,8 +84,8 @@ def _check_resumed_trials(item: PreparedExperiment, path: str, trust: bool) -> N
     """Checks what Tune would resume at `path`: the algorithm and the trials' checkpoints."""
     from ray.tune import ExperimentAnalysis
 
-    from dve_rllib.analysis.checkpoints import check_checkpoint_files, verify_checkpoint
-    from dve_rllib.experiments.output import print_warning
+    from dve_rllib.checkpoint.loading import check_checkpoint_files, verify_checkpoint
+    from dve_rllib.experiments.console import print_warning
 
     try:
         trials = ExperimentAnalysis(path).trials

@@ -19,9 +19,9 @@ import typing
 from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
-from dve_rllib.checks import is_int, is_number
 from dve_rllib.experiments.errors import ExperimentError, describe, first_line
 from dve_rllib.experiments.search_spaces import is_search_space, search_candidates
+from dve_rllib.options import is_int, is_number
 
 if TYPE_CHECKING:
     from ray.rllib.algorithms.algorithm import Algorithm

@@ -12,8 +12,8 @@ import copy
 from collections.abc import Iterator, Mapping
 from typing import Any
 
-from dve_rllib.checks import is_int, is_number
 from dve_rllib.experiments.errors import ExperimentError
+from dve_rllib.options import is_int, is_number
 
 #: Search-space markers inside `config` -> what their argument must be.
 SEARCH_SPACE_KEYS: dict[str, str] = {

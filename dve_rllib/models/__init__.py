@@ -9,7 +9,7 @@ __all__ = ["ImpalaCNN", "MLPEncoder", "DVEValueHead", "ActorCriticRLModule"]
 def __getattr__(name: str):
     # The RLModule imports RLlib; the plain-torch parts above do not need it.
     if name == "ActorCriticRLModule":
-        from dve_rllib.models.rl_module import ActorCriticRLModule
+        from dve_rllib.models.actor_critic import ActorCriticRLModule
 
         return ActorCriticRLModule
     raise AttributeError(name)

@@ -42,7 +42,7 @@ ai2thor-dve-a3c:
     dve_k1: 0.1
     dve_k2: 1.0
     dve_cc_schedule: always
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 50
     evaluation_duration: 100
     evaluation_duration_unit: episodes

@@ -19,7 +19,7 @@ import yaml
 # dve_rllib/variants.py (also read by the testbed study, `rllib results` and
 # the tests).
 # SAVN's step limit of a training episode (its --max-episode-length).
-from dve_rllib.envs.navigation.task import TRAIN_MAX_EPISODE_STEPS
+from dve_rllib.navigation.task import TRAIN_MAX_EPISODE_STEPS
 from dve_rllib.options import SAVN_DEFAULTS
 from dve_rllib.variants import (
     CLASS_1_GAMES,
@@ -261,12 +261,12 @@ SEARCH_HEADER = """\
 
 # --- visual navigation (SAVN's object-goal task) -------------------------------
 
-NAVIGATION_CALLBACKS = "dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics"
+NAVIGATION_CALLBACKS = "dve_rllib.navigation.callbacks.NavigationMetrics"
 #: The navigation variants: A3C's scalar critic, and "Dynamic A3C", the DVE
 #: critic with L_CC from the start (the paper: "modify the critic network as
 #: per Sec. 4", the sparse attention included).
 #: SAVN and "Dynamic SAVN" are the same two critics on the self-adaptive agent
-#: (algorithm SAVN, dve_rllib/algorithms/savn.py): kind -> (label, algorithm, options).
+#: (algorithm SAVN, dve_rllib/navigation/savn/algorithm.py): kind -> (label, algorithm, options).
 _DYNAMIC = dve_options("sparse_dve", schedule={"dve_cc_schedule": "always"})
 NAVIGATION_VARIANTS = {
     "a3c": ("A3C", "DVEIMPALA", dve_options("ppo")),

@@ -46,7 +46,7 @@ miniworld_nav-savn:
     savn_max_inner_steps: 4
     dve_value_head: scalar
     dve_cc_schedule: 'off'
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 50
     evaluation_duration: 100
     evaluation_duration_unit: episodes

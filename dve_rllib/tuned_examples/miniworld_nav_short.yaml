@@ -47,7 +47,7 @@ miniworld-nav-short:
     dve_k1: 0.1
     dve_k2: 1.0
     dve_cc_schedule: always
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 10
     evaluation_duration: 20
     evaluation_duration_unit: episodes

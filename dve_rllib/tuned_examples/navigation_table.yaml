@@ -42,7 +42,7 @@ navtable-a3c:
       max_seq_len: 50
     dve_value_head: scalar
     dve_cc_schedule: 'off'
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 50
     evaluation_duration: 100
     evaluation_duration_unit: episodes
@@ -90,7 +90,7 @@ navtable-dve-a3c:
     dve_k1: 0.1
     dve_k2: 1.0
     dve_cc_schedule: always
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 50
     evaluation_duration: 100
     evaluation_duration_unit: episodes
@@ -138,7 +138,7 @@ navtable-savn:
     savn_max_inner_steps: 4
     dve_value_head: scalar
     dve_cc_schedule: 'off'
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 50
     evaluation_duration: 100
     evaluation_duration_unit: episodes
@@ -189,7 +189,7 @@ navtable-dynamic-savn:
     dve_k1: 0.1
     dve_k2: 1.0
     dve_cc_schedule: always
-    callbacks: dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics
+    callbacks: dve_rllib.navigation.callbacks.NavigationMetrics
     evaluation_interval: 50
     evaluation_duration: 100
     evaluation_duration_unit: episodes

@@ -5,7 +5,7 @@ import pytest
 from dve_rllib import DVEPPO, DVEPPOConfig, PPO2Config
 from dve_rllib.algorithms.dve_learners import DVEPPOTorchLearner
 from dve_rllib.algorithms.ppo2_learner import PPO2TorchLearner
-from dve_rllib.models.rl_module import ActorCriticRLModule
+from dve_rllib.models.actor_critic import ActorCriticRLModule
 from dve_rllib.options import DVE_DEFAULTS, OLD_DVE_ARGUMENTS, PPO2_DEFAULTS
 
 

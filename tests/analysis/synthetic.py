@@ -265,7 +265,7 @@ def synthetic_true_values(
 
 def episode_record(rewards, values, solved):
     """An EpisodeRecord of level 7 with these rewards and critic values (features: zeros)."""
-    from dve_rllib.analysis.rollouts import EpisodeRecord
+    from dve_rllib.procgen.evaluate import EpisodeRecord
 
     length = len(rewards)
     zeros = np.zeros((length, 2), np.float32)

@@ -19,7 +19,7 @@ from dve_rllib.analysis.decomposition import (
     require_dve_heads,
     tsne_embedding,
 )
-from dve_rllib.analysis.rollouts import Agent
+from dve_rllib.procgen.evaluate import Agent
 
 
 def test_head_statistics_count_argmax_steps_per_head_and_level():
@@ -74,7 +74,7 @@ def test_tsne_subsamples_and_refuses_too_few_steps():
 def test_a_scalar_critic_has_no_decomposition():
     import gymnasium as gym
 
-    from dve_rllib.models.rl_module import ActorCriticRLModule
+    from dve_rllib.models.actor_critic import ActorCriticRLModule
 
     module = ActorCriticRLModule(
         observation_space=gym.spaces.Box(0, 255, (64, 64, 3), np.uint8),

@@ -9,7 +9,7 @@ import pytest
 
 from dve_rllib.analysis import AnalysisError
 from dve_rllib.analysis.evaluate import evaluate
-from dve_rllib.analysis.rollouts import level_env_config, load_agent, play_episodes
+from dve_rllib.procgen.evaluate import level_env_config, load_agent, play_episodes
 
 
 def test_level_env_config_splits_train_and_unseen_levels():

@@ -17,7 +17,7 @@ from dve_rllib.analysis.figures import (
     frame_grid,
     frame_grid_png,
 )
-from dve_rllib.analysis.rollouts import EpisodeRecord
+from dve_rllib.procgen.evaluate import EpisodeRecord
 from tests.analysis.synthetic import PNG_SIGNATURE
 
 

@@ -71,7 +71,7 @@ def test_levels_are_distinct_training_seeds_and_too_many_are_refused():
 def test_fine_tuning_changes_only_a_copy_of_the_critic_head_and_lowers_its_loss():
     import gymnasium as gym
 
-    from dve_rllib.models.rl_module import ActorCriticRLModule
+    from dve_rllib.models.actor_critic import ActorCriticRLModule
 
     torch.manual_seed(0)
     module = ActorCriticRLModule(

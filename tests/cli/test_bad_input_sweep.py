@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.checkpoint_manifest import write_manifest
+from dve_rllib.checkpoint.manifest import write_manifest
 from tests.cli.in_process import GOOD, rllib
 
 DVE = """\

@@ -133,7 +133,7 @@ def ppo_checkpoint(ray_session, tmp_path):
     finally:
         algo.stop()
     # RLlib's PPO does not sign its checkpoints; this one is ours, so trusted: signed.
-    from dve_rllib.checkpoint_manifest import write_manifest
+    from dve_rllib.checkpoint.manifest import write_manifest
 
     write_manifest(path)
     return path

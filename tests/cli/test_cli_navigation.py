@@ -8,7 +8,7 @@ import pickle
 
 import pytest
 
-from dve_rllib.checkpoint_manifest import write_manifest
+from dve_rllib.checkpoint.manifest import write_manifest
 from dve_rllib.cli import evaluate as evaluate_command
 from tests.cli.in_process import rllib
 
@@ -66,7 +66,7 @@ def test_a_bad_split_is_a_usage_error(tmp_path, capsys):
 
 
 def test_the_cli_splits_are_the_evaluations():
-    from dve_rllib.analysis.navigation_eval import EVAL_SPLITS
+    from dve_rllib.navigation.evaluate import EVAL_SPLITS
 
     assert evaluate_command.SPLITS == EVAL_SPLITS
 

@@ -204,7 +204,7 @@ def test_launcher_copies_the_token_file_but_no_token(launcher):
 
 def _default_key_path_under(home: str, monkeypatch) -> str:
     """The checkpoint key's default path (no DVE_CHECKPOINT_KEY_PATH, no XDG_CONFIG_HOME)."""
-    from dve_rllib.checkpoint_manifest import KEY_PATH_ENV, default_key_path
+    from dve_rllib.checkpoint.manifest import KEY_PATH_ENV, default_key_path
 
     monkeypatch.delenv(KEY_PATH_ENV, raising=False)
     monkeypatch.delenv("XDG_CONFIG_HOME", raising=False)
@@ -457,7 +457,7 @@ IMAGE_GROUP = ("users", 100)
 
 def test_every_ray_pod_reads_one_checkpoint_key_from_a_secret(raycluster, rayjob):
     """The Secret mounted read-only in every Ray pod, DVE_CHECKPOINT_KEY_PATH pointing at it."""
-    from dve_rllib.checkpoint_manifest import KEY_PATH_ENV
+    from dve_rllib.checkpoint.manifest import KEY_PATH_ENV
 
     for where, spec in _cluster_specs(raycluster, rayjob):
         for group, template in _pod_templates(spec):
@@ -489,7 +489,7 @@ def test_readme_makes_the_key_and_the_secret_the_configs_use(monkeypatch):
     )
     assert command in _normalise(text)
     # How to make the key: the project's own function, at the default path.
-    assert "from dve_rllib.checkpoint_manifest import checkpoint_key; checkpoint_key(create=True)" in text
+    assert "from dve_rllib.checkpoint.manifest import checkpoint_key; checkpoint_key(create=True)" in text
 
 
 def test_no_public_address(raycluster, rayjob):

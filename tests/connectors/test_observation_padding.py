@@ -41,7 +41,7 @@ def _numpy(batch):
 
 
 def test_set_aside_observations_give_rllibs_padded_batch(tmp_path, write_tiny_savn_dataset):
-    from dve_rllib.envs.navigation import env as nav_env
+    from dve_rllib.navigation import env as nav_env
 
     dve_rllib.register()
     nav_env.clear_backend_cache()

@@ -64,7 +64,7 @@ def first_iteration(seed: int) -> dict:
 
 def initial_weights(seed: int) -> str:
     """The digest of a learner's initial weights for ``seed`` (no env runner, no Ray)."""
-    from dve_rllib.envs.procgen import ProcgenEnv
+    from dve_rllib.procgen.env import ProcgenEnv
 
     env = ProcgenEnv(COINRUN_LEVELS)
     try:

@@ -26,7 +26,7 @@ import pytest
 import ray
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from dve_rllib.ray_local import LOOPBACK
+from dve_rllib.local_ray.head import LOOPBACK
 from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow

@@ -17,7 +17,7 @@ import warnings
 
 import pytest
 
-from dve_rllib.envs.navigation.rllib_callbacks import RESULTS_KEY
+from dve_rllib.navigation.callbacks import RESULTS_KEY
 from tests.integration.small import tiny_dveppo_config
 
 pytestmark = pytest.mark.slow
@@ -61,7 +61,7 @@ def navigation_config(cache_dir):
     # The keys as an experiment YAML spells them (callbacks as a dotted path).
     config.update_from_dict(
         {
-            "callbacks": "dve_rllib.envs.navigation.rllib_callbacks.NavigationMetrics",
+            "callbacks": "dve_rllib.navigation.callbacks.NavigationMetrics",
             "evaluation_interval": 1,
             "evaluation_duration": 2,
             "evaluation_duration_unit": "episodes",
@@ -80,7 +80,7 @@ def nav_keys(results: dict, *path: str) -> set[str]:
 
 
 def test_training_with_val_evaluation_then_selection_on_val_and_test(ray_session, tmp_path):
-    from dve_rllib.analysis.navigation_eval import (
+    from dve_rllib.navigation.evaluate import (
         SELECT_JSON,
         SELECT_MARKDOWN,
         evaluate_navigation,

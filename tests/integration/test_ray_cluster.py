@@ -143,7 +143,7 @@ def test_a_driver_with_the_token_connects(ray_cluster, tmp_path):
 
 def test_a_head_start_interrupted_after_ray_start_leaves_no_process(monkeypatch):
     """SIGTERM (as SystemExit) or Ctrl-C during start_local_head stops what `ray start` started."""
-    from dve_rllib import ray_local
+    from dve_rllib.local_ray import head as ray_local
 
     real_run, started = subprocess.run, {}
 

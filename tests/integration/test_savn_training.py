@@ -1,6 +1,6 @@
 """SAVN and Dynamic SAVN train on the loopback 2-CPU cluster with 2 remote env runners.
 
-On the tiny SAVN-format dataset (tests/envs/navigation/savn_tiny_data.py) and
+On the tiny SAVN-format dataset (tests/navigation/savn_tiny_data.py) and
 on MiniWorld: iterations until the learner reports an update, the learned
 loss's parameters move (the meta-gradient reaches them), Dynamic SAVN's L_CC
 is on, and a checkpoint restores the learned loss.
@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS
-from dve_rllib.algorithms.savn import SAVNConfig
+from dve_rllib.navigation.savn.algorithm import SAVNConfig
 
 pytestmark = pytest.mark.slow
 

@@ -13,7 +13,7 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
-from dve_rllib.models.rl_module import ActorCriticRLModule
+from dve_rllib.models.actor_critic import ActorCriticRLModule
 
 
 def frames(rng, batch_size):

@@ -68,7 +68,7 @@ def test_a_bfloat16_cnn_gives_nearly_the_float32_gradient():
     import numpy as np
     from ray.rllib.core.columns import Columns
 
-    from dve_rllib.models.rl_module import ActorCriticRLModule
+    from dve_rllib.models.actor_critic import ActorCriticRLModule
 
     def module(dtype):
         torch.manual_seed(0)

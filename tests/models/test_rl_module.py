@@ -6,8 +6,8 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
+from dve_rllib.models.actor_critic import ActorCriticRLModule
 from dve_rllib.models.columns import DVEColumns
-from dve_rllib.models.rl_module import ActorCriticRLModule
 
 FRAMES = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
 VECTORS = gym.spaces.Box(-1.0, 1.0, (5,), np.float32)

@@ -20,7 +20,7 @@ def main() -> int:
     import ray
 
     from dve_rllib import DVEPPOConfig
-    from dve_rllib.ray_local import start_local_head
+    from dve_rllib.local_ray.head import start_local_head
 
     head = start_local_head(num_cpus=2)
     ray.init(address=head.address, log_to_driver=False)

@@ -1,0 +1,282 @@
+"""MiniWorld scenes on SAVN's lattice: the embedded, headless 3D backend (``backend: "miniworld"``).
+
+``make_backend(config)`` returns a ``MiniWorldBackend`` whose scenes are
+``LatticeScene`` objects (see ``lattice.py``), so SAVN's task code runs on
+them unchanged. The pieces, one job each: ``miniworld_scenes`` (the seeded
+layouts, no OpenGL), ``miniworld_world`` (EGL and the MiniWorld world that
+renders them), ``miniworld_lattice`` (free points, moves and visibility
+read from the world), this module (the backend: scenes built, cached and
+rendered on demand) and ``miniworld_export`` (scenes written in SAVN's
+offline format; ``rllib navigation export-miniworld`` from a shell).
+MiniWorld is imported only when the first scene is built, so importing
+``dve_rllib.procgen`` (or this module) loads no OpenGL; without EGL,
+``check_egl`` raises a RuntimeError naming the Debian packages to install.
+
+Scenes
+------
+Names are ``"miniworld_<room_type>_<id>"``: room types SAVN's kitchen,
+living_room, bedroom and bathroom; ids 1-30 per room type, split as SAVN
+splits its FloorPlans (1-20 train, odd 21-29 val, even 22-30 test). The
+name seeds the layout (``miniworld_scenes.generate_scene_spec``): one room
+of 2.75-3.5 m per side, or two joined by a 1 m opening, with MiniWorld
+textures and 3-5 objects of the room type's classes.
+
+Each object plays one of SAVN's 16 classes (the table of MiniWorld objects
+and classes is in ``miniworld_scenes``).
+
+The lattice and visibility (see ``miniworld_lattice``): states are SAVN's,
+x, z on the 0.25 m grid, 8 headings, horizons 0 and 30, over the largest
+connected set of points where the agent's circle (``agent_radius``) touches
+no wall and no object; an object is visible from a state when MiniWorld's
+occlusion query finds it within ``visible_distance`` of the agent. A layout
+with fewer than 12 free points or fewer than two visible classes is
+re-rolled (the next attempt seed of ``generate_scene_spec``).
+
+Frames are RGB uint8 ``(frame_height, frame_width, 3)``, 64 x 64 by
+default, with a vertical field of view of 75 degrees and the camera
+1.2 m above the floor (so a 0.3 m object on the floor is in view at
+horizon 0 from about 1.2 m away and nearer only after LookDown).
+
+Config keys of ``make_backend`` (all optional): ``frame_width`` (64),
+``frame_height`` (64), ``camera_height`` (1.2 m), ``field_of_view`` (75,
+vertical degrees), ``agent_radius`` (0.4 m), ``visible_distance`` (1.5 m),
+``frame_cache_size`` (frames kept in memory per backend, 4096),
+``cache_dir`` (None: built lattices are kept in memory only; a folder:
+also stored there as JSON and reused by later processes). ``make_backend``
+ignores other keys (the NavigationEnv passes its whole config);
+``MiniWorldBackend(config)`` rejects them. ``glove_path()`` is the
+packaged ``data/savn_glove300.json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dve_rllib.navigation.backends.miniworld.lattice import build_lattice
+from dve_rllib.navigation.backends.miniworld.scenes import (
+    ROOM_TYPES,
+    DoorSpec,
+    ObjectSpec,
+    RoomSpec,
+    SceneSpec,
+    classes_of_room_type,
+    generate_scene_spec,
+    parse_scene_name,
+    scene_names,
+)
+from dve_rllib.navigation.backends.miniworld.world import EGL_PACKAGES, check_egl, world
+from dve_rllib.navigation.lattice import (
+    HORIZONS,
+    ROTATIONS,
+    FrameCache,
+    LatticeScene,
+    parse_key,
+    read_scene_cache,
+    write_scene_cache,
+)
+from dve_rllib.navigation.task import default_glove_path
+from dve_rllib.options import is_int, resolve_options
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "EGL_PACKAGES",
+    "MiniWorldBackend",
+    "build_scene",
+    "check_egl",
+    "make_backend",
+]
+
+DEFAULT_CONFIG: dict[str, Any] = {
+    "frame_width": 64,
+    "frame_height": 64,
+    "camera_height": 1.2,
+    "field_of_view": 75.0,
+    "agent_radius": 0.4,
+    "visible_distance": 1.5,
+    "frame_cache_size": 4096,
+    "cache_dir": None,
+}
+# Bumped whenever the layout or lattice rules change, so stale disk caches are not reused.
+_BUILD_VERSION = 1
+# Free-point layouts with fewer cells than this are re-rolled (next attempt seed).
+_MIN_CELLS = 12
+_MIN_CLASSES = 2
+_MAX_ATTEMPTS = 20
+
+
+def _resolve_config(config: Mapping[str, Any] | None, strict: bool = True) -> dict[str, Any]:
+    # Not strict: the NavigationEnv hands over its whole config (backend, split, seed, ...).
+    resolved = resolve_options(config, DEFAULT_CONFIG, unknown="raise" if strict else "drop")
+    for key in ("frame_width", "frame_height"):
+        value = resolved[key]
+        if not is_int(value) or value < 8:
+            raise ValueError(f"{key} {value!r}: allowed are integers >= 8")
+        resolved[key] = int(value)
+    for key in ("camera_height", "agent_radius", "visible_distance"):
+        if not float(resolved[key]) > 0:
+            raise ValueError(f"{key} {resolved[key]!r}: allowed are positive numbers (metres)")
+        resolved[key] = float(resolved[key])
+    if not 10 <= float(resolved["field_of_view"]) <= 150:
+        raise ValueError(
+            f"field_of_view {resolved['field_of_view']!r}: allowed are 10-150 (vertical degrees)"
+        )
+    resolved["field_of_view"] = float(resolved["field_of_view"])
+    return resolved
+
+
+def build_scene(
+    spec: SceneSpec, config: Mapping[str, Any] | None = None, _cache=None
+) -> LatticeScene:
+    """The ``LatticeScene`` of a spec (any spec, e.g. a hand-made room in a test)."""
+    config = _resolve_config(config)
+    successors, visible = build_lattice(spec, config)
+    return _scene(
+        spec, config, successors, visible, _cache or FrameCache(config["frame_cache_size"])
+    )
+
+
+def _scene(spec, config, successors, visible, cache: FrameCache) -> LatticeScene:
+    def observe(key: str) -> np.ndarray:
+        if key not in successors:
+            raise ValueError(
+                f"state key {key!r} is not a state of scene {spec.name!r} "
+                f"(its {len(successors)} states are the keys of its successors)"
+            )
+
+        def render() -> np.ndarray:
+            renderer = world(config)
+            renderer.load(spec, config["camera_height"], config["field_of_view"])
+            renderer.set_state(parse_key(key))
+            return renderer.frame()
+
+        return cache.get(spec.name, key, render)
+
+    return LatticeScene(
+        name=spec.name,
+        room_type=spec.room_type,
+        successors=successors,
+        visible_objects=visible,
+        observe=observe,
+    )
+
+
+class MiniWorldBackend:
+    """Seeded MiniWorld scenes in SAVN's split, built once per process (and cached)."""
+
+    def __init__(self, config: Mapping[str, Any] | None = None, strict: bool = True):
+        self.config = _resolve_config(config, strict)
+        self._scenes: dict[str, LatticeScene] = {}
+        self._specs: dict[str, SceneSpec] = {}
+        self._frames = FrameCache(self.config["frame_cache_size"])
+
+    @staticmethod
+    def scene_names(split: str, room_type: str | None = None) -> list[str]:
+        """SAVN's split: ids 1-20 train, odd 21-29 val, even 22-30 test, per room type."""
+        return scene_names(split, room_type)
+
+    @staticmethod
+    def room_types() -> tuple[str, ...]:
+        return ROOM_TYPES
+
+    @staticmethod
+    def object_classes(room_type: str) -> tuple[str, ...]:
+        """The SAVN classes placed in scenes of ``room_type``."""
+        return classes_of_room_type(room_type)
+
+    def observation_space(self):
+        import gymnasium as gym
+
+        shape = (self.config["frame_height"], self.config["frame_width"], 3)
+        return gym.spaces.Box(low=0, high=255, shape=shape, dtype=np.uint8)
+
+    @staticmethod
+    def glove_path() -> Path:
+        """The GloVe vectors of SAVN's 16 classes shipped with the package."""
+        return default_glove_path()
+
+    def close(self) -> None:
+        """Forget the built scenes and frames (the process's MiniWorld world stays)."""
+        self._scenes.clear()
+        self._specs.clear()
+        self._frames.frames.clear()
+
+    def spec(self, name: str) -> SceneSpec:
+        """The layout of a scene (after the re-rolls ``load_scene`` made)."""
+        if name not in self._specs:
+            self.load_scene(name)
+        return self._specs[name]
+
+    def load_scene(self, name: str) -> LatticeScene:
+        """The scene of a name like ``"miniworld_kitchen_7"``; ValueError for another name."""
+        if name in self._scenes:
+            return self._scenes[name]
+        parse_scene_name(name)
+        cached = self._read_cache(name)
+        if cached is not None:
+            spec, successors, visible = cached
+        else:
+            spec, successors, visible = self._build(name)
+            self._write_cache(name, spec, successors, visible)
+        self._specs[name] = spec
+        scene = _scene(spec, self.config, successors, visible, self._frames)
+        self._scenes[name] = scene
+        return scene
+
+    def _build(self, name: str):
+        # A layout whose free area is tiny or that shows fewer than two
+        # classes is re-rolled with the next attempt seed (deterministically).
+        for attempt in range(_MAX_ATTEMPTS):
+            spec = generate_scene_spec(name, attempt)
+            successors, visible = build_lattice(spec, self.config)
+            cells = len(successors) // (len(ROTATIONS) * len(HORIZONS))
+            classes = {object_id.split("|", 1)[0] for object_id in visible}
+            if cells >= _MIN_CELLS and len(classes) >= _MIN_CLASSES:
+                return spec, successors, visible
+        raise RuntimeError(f"scene {name!r}: no usable layout in {_MAX_ATTEMPTS} attempts")
+
+    def _cache_path(self, name: str) -> Path | None:
+        if self.config["cache_dir"] is None:
+            return None
+        keys = ("camera_height", "field_of_view", "agent_radius", "visible_distance")
+        # Visibility is rendered at a fixed resolution but with the frame's aspect ratio.
+        aspect = round(self.config["frame_width"] / self.config["frame_height"], 4)
+        token = json.dumps([_BUILD_VERSION, aspect, [self.config[k] for k in keys]])
+        digest = hashlib.sha1(token.encode()).hexdigest()[:12]
+        return Path(self.config["cache_dir"]) / f"{name}-{digest}.json"
+
+    def _read_cache(self, name: str):
+        path = self._cache_path(name)
+        cached = None if path is None else read_scene_cache(path)
+        if cached is None:
+            return None
+        successors, visible, extra = cached
+        raw = extra["spec"]
+        spec = SceneSpec(
+            raw["name"],
+            raw["room_type"],
+            tuple(RoomSpec(**r) for r in raw["rooms"]),
+            tuple(DoorSpec(**d) for d in raw["doors"]),
+            tuple(ObjectSpec(**o) for o in raw["objects"]),
+        )
+        return spec, successors, visible
+
+    def _write_cache(self, name, spec, successors, visible) -> None:
+        path = self._cache_path(name)
+        if path is not None:
+            write_scene_cache(path, successors, visible, spec=asdict(spec))
+
+
+def make_backend(config: Mapping[str, Any] | None = None) -> MiniWorldBackend:
+    """The MiniWorld backend; its config keys are listed in the module docstring.
+
+    Other keys are ignored (the NavigationEnv passes its whole config);
+    ``MiniWorldBackend(config)`` rejects them.
+    """
+    return MiniWorldBackend(config, strict=False)
