@@ -30,7 +30,8 @@ class PrivateName:
     #: Dotted path of the class or module that defines it.
     owner: str
     name: str
-    #: "hook": a method a project class overrides; "property": a property it
+    #: "hook": a method a project class overrides (or calls, through an accessor
+    #: below); "property": a property it
     #: overrides; "attribute": an instance attribute it reads (set in the owner's
     #: source as ``self.<name>``); "constant": a module attribute it imports.
     kind: str
@@ -164,7 +165,7 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
         "ray.tune.progress_reporter.CLIReporter",
         "_progress_str",
         "hook",
-        "dve_rllib/experiments/runner.py (_reporter())",
+        "dve_rllib/experiments/progress.py (progress_table())",
         "the progress table CLIReporter.report prints; the project's reporter "
         "calls it and rewrites the 'Result logdir' line to the storage path",
         ("trials", "done"),
@@ -236,3 +237,8 @@ def restored_run_config(tuner: Any) -> Any:
     internal = getattr(tuner, "_local_tuner", None)
     getter = getattr(internal, "get_run_config", None)
     return getter() if callable(getter) else None
+
+
+def progress_table(reporter: Any, trials: Any, done: bool, *sys_info: str) -> str:
+    """The progress table a ``CLIReporter`` prints (``CLIReporter._progress_str``)."""
+    return reporter._progress_str(trials, done, *sys_info)

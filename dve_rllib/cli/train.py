@@ -34,7 +34,7 @@ from dve_rllib.cli.common import (
     print_warning,
 )
 from dve_rllib.experiments import console as output
-from dve_rllib.experiments import report, runner
+from dve_rllib.experiments import report, resources, runner
 from dve_rllib.experiments.files import load_yaml, parse_json_option
 
 #: The source named in messages about an experiment given by --algo/--env.
@@ -267,7 +267,7 @@ def train_experiments(data: Any, source: str, args: argparse.Namespace) -> int:
         will_have = {"CPU": float(args.ray_num_cpus or os.cpu_count() or 1)}
         if args.ray_num_gpus is not None:
             will_have["GPU"] = float(args.ray_num_gpus)
-        problem = runner.resource_problem(
+        problem = resources.resource_problem(
             prepared, will_have, "the local Ray instance would have", only_named=True
         )
         if problem:
@@ -293,7 +293,9 @@ def train_experiments(data: Any, source: str, args: argparse.Namespace) -> int:
     import ray
 
     try:
-        problem = runner.resource_problem(prepared, ray.cluster_resources(), "the Ray cluster has")
+        problem = resources.resource_problem(
+            prepared, ray.cluster_resources(), "the Ray cluster has"
+        )
         if problem and local:
             raise UsageError(problem)
         if problem:

@@ -33,7 +33,9 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
+from dve_rllib.experiments import report, resources, runner
 from dve_rllib.experiments.build import PreparedExperiment, prepare_experiment
+from dve_rllib.experiments.console import print_warning
 from dve_rllib.experiments.errors import ExperimentError
 from dve_rllib.experiments.files import (
     ExperimentSpec,
@@ -218,8 +220,6 @@ def run(
     """
     import ray
 
-    from dve_rllib.experiments import report, runner
-
     if resume:
         given = [k for k, v in overrides.items() if v is not None and k != "storage_path"]
         if given:
@@ -239,13 +239,11 @@ def run(
         )
     item = prepare(specs[0])
     if ray.is_initialized():
-        problem = runner.resource_problem([item], ray.cluster_resources(), "the Ray cluster has")
+        problem = resources.resource_problem([item], ray.cluster_resources(), "the Ray cluster has")
         if problem:
-            from dve_rllib.experiments.console import print_warning
-
             print_warning(f"{problem} (waiting for the cluster to grow)")
     else:
-        problem = runner.resource_problem(
+        problem = resources.resource_problem(
             [item], {"CPU": float(os.cpu_count() or 1)}, "this machine has", only_named=True
         )
         if problem:

@@ -194,6 +194,17 @@ class PreparedExperiment:
     def mode(self) -> str:
         return self.spec.mode or DEFAULT_MODE
 
+    @property
+    def ranks_in_tune(self) -> bool:
+        """Whether metric and mode go to Tune's TuneConfig: when given, or a scheduler needs them.
+
+        There Tune fails a trial whose result lacks the metric, and RLlib
+        reports no episode return before the first episode ends.
+        """
+        return (
+            self.spec.metric is not None or self.spec.mode is not None or self.scheduler is not None
+        )
+
 
 def prepare_experiment(spec: ExperimentSpec) -> PreparedExperiment:
     """Resolves and validates everything RLlib can check without Ray running.

@@ -10,7 +10,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dve_rllib.experiments import report, runner
+from dve_rllib.experiments import report
+from dve_rllib.experiments.progress import ExperimentReporter, ranked_trials
+from dve_rllib.experiments.trial_watch import TrialWatch
 
 
 class Results(list):
@@ -156,7 +158,7 @@ def test_summary_names_a_metric_of_its_own(capsys: pytest.CaptureFixture[str]) -
 
 
 def test_trial_watch_keeps_the_last_result_with_episodes() -> None:
-    watch = runner.trial_watch({"training_iteration": 3})
+    watch = TrialWatch({"training_iteration": 3})
     trial = SimpleNamespace(path="/runs/x/t0", trial_id="t0")
     with_eval = {
         "training_iteration": 10,
@@ -172,7 +174,7 @@ def test_trial_watch_keeps_the_last_result_with_episodes() -> None:
 def test_trial_watch_warns_about_a_stop_key_never_reported(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    watch = runner.trial_watch({"episode_reward_mean": 100})
+    watch = TrialWatch({"episode_reward_mean": 100})
     trial = SimpleNamespace(path="/runs/x/t0", trial_id="t0")
     row = {"training_iteration": 1, "env_runners": {"episode_return_mean": 1.0}}
     watch.on_trial_result(iteration=0, trials=[], trial=trial, result=row)
@@ -182,7 +184,7 @@ def test_trial_watch_warns_about_a_stop_key_never_reported(
 
 
 def test_the_progress_table_names_the_storage_path(capsys: pytest.CaptureFixture[str]) -> None:
-    reporter = runner._reporter(experiment_path="/runs/coinrun-short", metric_columns=["x"])
+    reporter = ExperimentReporter(experiment_path="/runs/coinrun-short", metric_columns=["x"])
     trial = SimpleNamespace(
         local_experiment_path="/tmp/ray/session_1/artifacts/driver_artifacts",
         status="RUNNING",
@@ -210,8 +212,8 @@ def test_the_progress_table_ranks_trials_without_the_metric_last_instead_of_fail
         trial("high", {"env_runners/episode_return_mean": 3.0}),
     ]
     metric = "env_runners/episode_return_mean"
-    names = [t.name for t in runner.ranked_trials(trials, metric, "max")]
+    names = [t.name for t in ranked_trials(trials, metric, "max")]
     assert names == ["high", "low", "none", "missing", "nan"]
-    names = [t.name for t in runner.ranked_trials(trials, metric, "min")]
+    names = [t.name for t in ranked_trials(trials, metric, "min")]
     assert names == ["low", "high", "none", "missing", "nan"]
-    assert runner.ranked_trials(trials, None, None) == trials
+    assert ranked_trials(trials, None, None) == trials

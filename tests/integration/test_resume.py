@@ -31,7 +31,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from dve_rllib.experiments import runner
+from dve_rllib.experiments import tune_state
 from tests.integration.small import tiny_experiment_spec
 
 pytestmark = pytest.mark.slow
@@ -283,7 +283,7 @@ def files_of(experiment: Path) -> dict[str, tuple[int, int]]:
     found = {}
     for p in experiment.rglob("*"):
         relative = p.relative_to(experiment)
-        if relative.parts[0] == runner.STATE_BACKUP_DIR:
+        if relative.parts[0] == tune_state.STATE_BACKUP_DIR:
             continue
         try:
             stat = p.stat()
@@ -296,17 +296,18 @@ def files_of(experiment: Path) -> dict[str, tuple[int, int]]:
 def nothing_recoverable(experiment: Path) -> str | None:
     """Why --resume may say nothing can be recovered at `experiment`, or None where it must resume.
 
-    The rule (dve_rllib.experiments.runner.recover_state): --resume must go
+    The rule (dve_rllib.experiments.tune_state.TuneStateBackup.recover): --resume must go
     on if tuner.pkl and, of each kind of Tune's state files
     (experiment_state-*, basic-variant-state-*), the newest is whole, has a
     whole kept copy, or an older whole one remains.
     """
-    backup = experiment / runner.STATE_BACKUP_DIR
+    backup = experiment / tune_state.STATE_BACKUP_DIR
 
     def whole(name: str) -> bool:
-        return runner._whole(str(experiment / name)) or runner._whole(str(backup / name))
+        live, kept = str(experiment / name), str(backup / name)
+        return tune_state.is_whole(live) or tune_state.is_whole(kept)
 
-    if not whole(runner.TUNER_FILE):
+    if not whole(tune_state.TUNER_FILE):
         return "tuner.pkl broken, no whole copy"
     for kind in ("experiment_state-", "basic-variant-state-"):
         names = [p.name for p in experiment.glob(f"{kind}*.json")]
@@ -356,7 +357,7 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
                 if newest_recorded_checkpoint(experiment) is not None:
                     recorded_at.append(time.time())
             return False
-        kept = experiment / runner.STATE_BACKUP_DIR
+        kept = experiment / tune_state.STATE_BACKUP_DIR
         return any(
             p.stat().st_mtime > recorded_at[0] + 0.5 for p in kept.glob("experiment_state-*.json")
         )
@@ -364,7 +365,7 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
     # (moment, predicate, whether the trial holds after saving a checkpoint)
     events = [
         ("started", None, False),
-        ("tuner.pkl written", changed(runner.TUNER_FILE), False),
+        ("tuner.pkl written", changed(tune_state.TUNER_FILE), False),
         ("experiment_state written", changed("experiment_state-*.json"), False),
         ("params.json written", changed("*/params.json"), False),
         ("checkpoint saved, not yet recorded", saved_not_recorded, True),
@@ -407,7 +408,7 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
             env = {**held_env, "DVE_TEST_HOLD_SAVE_FILE": str(save_file)}
         # A refused --resume (nothing whole saved yet) is followed by a fresh run.
         for _ in range(2):
-            resume = (experiment / runner.TUNER_FILE).exists()
+            resume = (experiment / tune_state.TUNER_FILE).exists()
             why = nothing_recoverable(experiment) if resume else None
             out = tmp_path / f"run{len(log)}.out"
             args = [*train, "--resume"] if resume else train
@@ -454,9 +455,9 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
     checkpoint = newest_recorded_checkpoint(experiment)
     assert checkpoint is not None and checkpoint.parent == trial, log
     live = max(experiment.glob("experiment_state-*.json"))
-    tuner = experiment / runner.TUNER_FILE
+    tuner = experiment / tune_state.TUNER_FILE
     for broken in (live, tuner):
-        assert runner._whole(str(experiment / runner.STATE_BACKUP_DIR / broken.name)), log
+        assert tune_state.is_whole(str(experiment / tune_state.STATE_BACKUP_DIR / broken.name)), log
         broken.write_bytes(broken.read_bytes()[: broken.stat().st_size // 2])
 
     def iterations() -> list[int]:
