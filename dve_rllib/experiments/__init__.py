@@ -20,11 +20,13 @@ message `rllib train` prints, raised before Ray starts or anything is
 written wherever it can be found that early.
 
 The modules, by job: `files` (YAML and JSON, `ExperimentSpec`, overrides),
-`search_spaces`, `schema` (config and checkpoint keys, value checks), `build`
-(algorithm, env, scheduler: `PreparedExperiment`), `runner` (Tune's run and
-resume, resource checks, progress table), `report` (the end-of-run summary,
-root causes of failures) and `output` (message lines, colour, log filters).
-Importing the package imports no Ray: each function imports what it needs.
+`search_spaces`, `schema` (config and checkpoint keys, value checks),
+`env_configs`, `build` (algorithm, env, scheduler: `PreparedExperiment`),
+`resources` (does a trial fit), `runner` (Tune's run and resume, the resume
+checks), `tune_state` (the last good copy of Tune's state files),
+`progress` (the progress table), `trial_watch` (the run's Tune callback),
+`report` (the end-of-run summary, root causes of failures) and `console`
+(message lines, colour, log filters). Importing the package imports no Ray.
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ from dve_rllib.experiments.files import (
     parse_experiments,
 )
 
+# Ray is imported inside `run`: importing the package (as the `rllib` parser
+# does) imports no Ray.
 if TYPE_CHECKING:
     from ray.tune import ResultGrid
 

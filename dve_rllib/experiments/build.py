@@ -5,8 +5,7 @@ here, and their messages are wrapped in one `ExperimentError` naming the file,
 experiment, key and value: the algorithm name (Tune's registry), the env
 (Tune's registry or gymnasium), the config keys and values (`ConfigSchema`,
 then `AlgorithmConfig.validate` on a variant per search-space candidate) and
-the scheduler's arguments (`tune.create_scheduler` drops unknown ones). Ray,
-RLlib and gymnasium are imported inside the functions that need them.
+the scheduler's arguments (`tune.create_scheduler` drops unknown ones).
 """
 
 from __future__ import annotations
@@ -23,6 +22,8 @@ from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
+import dve_rllib
+from dve_rllib import rllib_private
 from dve_rllib.experiments.env_configs import absolute_env_paths, check_env_config
 from dve_rllib.experiments.errors import ExperimentError, first_line, suggest
 from dve_rllib.experiments.files import ExperimentSpec, resolve_storage_path
@@ -39,6 +40,8 @@ from dve_rllib.experiments.search_spaces import (
     to_tune_search_space,
 )
 
+# Ray, RLlib and gymnasium are imported inside the functions: the `rllib`
+# parser imports this module and stays Ray-free.
 if TYPE_CHECKING:
     from ray.rllib.algorithms.algorithm import Algorithm
     from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
@@ -61,8 +64,6 @@ def resolve_algorithm(run: str, where: str) -> type[Algorithm]:
     from ray.rllib.algorithms.registry import ALGORITHMS
     from ray.tune.error import TuneError
     from ray.tune.registry import get_trainable_cls
-
-    import dve_rllib
 
     dve_rllib.register()
     try:
@@ -92,8 +93,6 @@ def check_env(env: str, where: str) -> None:
     """
     import gymnasium
     from gymnasium.envs.registration import find_highest_version, parse_env_id
-
-    import dve_rllib
 
     dve_rllib.register()
     if tune_env_creator(env) is not None:
@@ -133,8 +132,6 @@ def tune_env_creator(name: str) -> Callable[..., Any] | None:
     Tune has no public lookup; RLlib's env runners make the same calls on
     Tune's private registry (`dve_rllib.rllib_private.tune_env_creator`).
     """
-    from dve_rllib import rllib_private
-
     return rllib_private.tune_env_creator(name)
 
 

@@ -15,6 +15,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import colorama
+
 #: Log records that tell a user of `rllib train` nothing they can act on:
 #: (logger, start of the message). They come from the trial and env-runner
 #: processes, so a worker setup hook installs the same filters there.
@@ -52,8 +54,6 @@ def plain_output() -> None:
     turns that off) and a few words of its own messages (colorama's
     stripping wrapper removes those).
     """
-    import colorama
-
     no_color = bool(os.environ.get("NO_COLOR"))
     for name in ("stdout", "stderr"):
         stream = getattr(sys, name)

@@ -3,8 +3,7 @@
 `report` prints the summary of `rllib train` (the final training and
 evaluation episode returns, lengths and navigation efficiency, searched
 values, logs, checkpoint and the next commands); `root_cause` finds the
-error behind a trial failure that Ray wrapped in its own. Ray is imported
-inside the functions that need it.
+error behind a trial failure that Ray wrapped in its own.
 """
 
 from __future__ import annotations
@@ -21,6 +20,8 @@ from dve_rllib.experiments.build import PreparedExperiment
 from dve_rllib.experiments.console import print_error
 from dve_rllib.experiments.files import ExperimentSpec
 
+# Ray (and the algorithm modules built on it) are imported inside the
+# functions: the `rllib` parser imports this module and stays Ray-free.
 if TYPE_CHECKING:
     from ray.tune import Result, ResultGrid
 

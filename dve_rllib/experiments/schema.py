@@ -4,8 +4,7 @@
 (which sets any unknown key as a new attribute, so `lrr: 0.1` would pass);
 `check_config_keys` checks a config against it, `check_minimums` the sizes and
 counts RLlib's `validate()` lets through, `check_checkpoint_field` the fields
-of `tune.CheckpointConfig` (Tune checks their ranges, not their types). Ray
-and RLlib are imported inside the functions that need them.
+of `tune.CheckpointConfig` (Tune checks their ranges, not their types).
 """
 
 from __future__ import annotations
@@ -19,10 +18,13 @@ import typing
 from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
+from dve_rllib import rllib_private
 from dve_rllib.experiments.errors import ExperimentError, describe, first_line
 from dve_rllib.experiments.search_spaces import is_search_space, search_candidates
 from dve_rllib.options import is_int, is_number
 
+# Ray and RLlib are imported inside the functions: the `rllib` parser imports
+# this module and stays Ray-free.
 if TYPE_CHECKING:
     from ray.rllib.algorithms.algorithm import Algorithm
 
@@ -192,8 +194,6 @@ def _is_retired(value: Any) -> bool:
     from the private `ray._common.deprecation` (read through
     `dve_rllib.rllib_private`, whose test fails if it moves).
     """
-    from dve_rllib import rllib_private
-
     marker = rllib_private.deprecated_value()
     return type(value) is type(marker) and value == marker
 

@@ -2,8 +2,7 @@
 
 The markers are checked here (Tune would accept `{grid_search: []}` and fail
 later), stand-in values are chosen for validating a config before Ray starts,
-and the markers become Ray Tune search-space objects. Ray is imported inside
-the functions that need it.
+and the markers become Ray Tune search-space objects.
 """
 
 from __future__ import annotations
@@ -14,6 +13,9 @@ from typing import Any
 
 from dve_rllib.experiments.errors import ExperimentError
 from dve_rllib.options import is_int, is_number
+
+# Ray is imported inside the functions: the `rllib` parser imports this module
+# and stays Ray-free.
 
 #: Search-space markers inside `config` -> what their argument must be.
 SEARCH_SPACE_KEYS: dict[str, str] = {
