@@ -2,9 +2,8 @@
 
 An env checks its config when an env runner builds it, inside a trial, after
 Ray started and behind remote tracebacks. `check_env_config` runs the same
-checks (the envs' own resolvers: `check_procgen_config`,
-`resolve_testbed_config`, and the navigation env's option, backend, target and
-path checks) on each concrete config of an experiment. `absolute_env_paths`
+checks (the envs' own: `check_procgen_config`, `resolve_testbed_config`,
+`NavigationConfig`) on each concrete config of an experiment. `absolute_env_paths`
 makes the relative paths of an env_config absolute against the directory the
 user ran `rllib` in: a trial runs in its own working directory, where a
 relative data_dir would be looked for (and reported) otherwise.
@@ -12,15 +11,17 @@ relative data_dir would be looked for (and reported) otherwise.
 
 from __future__ import annotations
 
-import difflib
 import os
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
-from dve_rllib.experiments.errors import ExperimentError, describe
+from dve_rllib.experiments.errors import ExperimentError
 from dve_rllib.experiments.files import deep_merge
 from dve_rllib.experiments.search_spaces import is_search_space
+from dve_rllib.navigation.config import DEFAULT_CONFIG as DEFAULT_NAVIGATION_CONFIG
+from dve_rllib.navigation.config import NavigationConfig
+from dve_rllib.procgen.env import check_procgen_config
+from dve_rllib.testbed.env import resolve_testbed_config
 
 #: Env name -> the env_config keys that are paths (made absolute in the driver).
 PATH_KEYS: dict[str, tuple[str, ...]] = {
@@ -56,9 +57,7 @@ def absolute_env_paths(env: str, config: Mapping[str, Any], cwd: str | None = No
             return env_config
         converted = {k: absolute(v) if k in keys else v for k, v in env_config.items()}
         if env == "navigation" and converted.get("backend") == "savn_offline":
-            from dve_rllib.navigation.env import DEFAULT_CONFIG
-
-            converted.setdefault("data_dir", absolute(DEFAULT_CONFIG["data_dir"]))
+            converted.setdefault("data_dir", absolute(DEFAULT_NAVIGATION_CONFIG["data_dir"]))
         return converted
 
     result = dict(config)
@@ -104,70 +103,12 @@ def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
 
 
 def _procgen(env_config: Mapping[str, Any]) -> None:
-    from dve_rllib.procgen.env import PROCGEN_GAMES, check_procgen_config
-
-    name = env_config.get("env_name")
-    if isinstance(name, str) and name not in PROCGEN_GAMES:
-        close = difflib.get_close_matches(name, PROCGEN_GAMES, n=2, cutoff=0.6)
-        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
-        raise ValueError(
-            f"env_name {name!r} is not allowed (not a ProcGen game){hint} Allowed: "
-            f"{', '.join(PROCGEN_GAMES)}"
-        )
     check_procgen_config(env_config)
 
 
 def _testbed(env_config: Mapping[str, Any]) -> None:
-    from dve_rllib.testbed.env import resolve_testbed_config
-
     resolve_testbed_config(env_config)
 
 
 def _navigation(env_config: Mapping[str, Any]) -> None:
-    """What `NavigationEnv.__init__` checks before it builds its backend, and the paths."""
-    from dve_rllib.navigation import task
-    from dve_rllib.navigation.backends.offline.format import check_data_dir
-    from dve_rllib.navigation.env import (
-        BACKEND_MODULES,
-        DEFAULT_CONFIG,
-        SCENE_SAMPLING,
-        TARGET_EMBEDDINGS,
-        TARGET_SAMPLING,
-        check_choice,
-    )
-    from dve_rllib.options import resolve_options
-
-    merged = resolve_options(env_config, DEFAULT_CONFIG, unknown="keep")
-    backend = merged["backend"]
-    if backend not in BACKEND_MODULES:
-        close = difflib.get_close_matches(str(backend), BACKEND_MODULES, n=2, cutoff=0.5)
-        hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
-        raise ValueError(f"backend {backend!r}{hint}: allowed are {', '.join(BACKEND_MODULES)}")
-    task.check_split(merged["split"])
-    if merged["scene_sampling"] not in SCENE_SAMPLING:
-        raise ValueError(
-            f"scene_sampling {merged['scene_sampling']!r}: allowed are {', '.join(SCENE_SAMPLING)}"
-        )
-    check_choice("target_sampling", merged["target_sampling"], TARGET_SAMPLING)
-    check_choice("target_embedding", merged["target_embedding"], TARGET_EMBEDDINGS)
-    max_steps = merged["max_episode_steps"]
-    if max_steps is not None and (type(max_steps) is not int or max_steps < 1):
-        raise ValueError(f"max_episode_steps {max_steps!r}: expected a positive int or null")
-    rooms = merged["room_types"]
-    for room in [rooms] if isinstance(rooms, str) else rooms:
-        task.check_room_type(room)
-    targets = merged["targets"]
-    for target in [targets] if isinstance(targets, str) else targets or ():
-        task.check_target(target)
-    if backend == "savn_offline":
-        check_data_dir(merged["data_dir"] or DEFAULT_CONFIG["data_dir"])
-    for key, must_be in (("glove_path", "file"), ("episodes_dir", "dir")):
-        value = merged.get(key)
-        if value is None:
-            continue
-        if not isinstance(value, str | os.PathLike):
-            raise ValueError(f"{key} is {describe(value)} {value!r}; must be a path")
-        path = Path(value).expanduser()
-        if not (path.is_file() if must_be == "file" else path.is_dir()):
-            kind = "file" if must_be == "file" else "directory"
-            raise FileNotFoundError(f"{key} {str(path)!r}: no such {kind}")
+    NavigationConfig.from_env_config(env_config).check_paths()

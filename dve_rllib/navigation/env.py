@@ -105,6 +105,8 @@ import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation import metrics, task
+from dve_rllib.navigation.backends.offline.format import load_glove
+from dve_rllib.navigation.config import BACKEND_MODULES, NavigationConfig
 from dve_rllib.navigation.lattice import (
     ACTIONS,
     DONE,
@@ -112,41 +114,10 @@ from dve_rllib.navigation.lattice import (
     object_type,
     shortest_path_length,
 )
-from dve_rllib.options import resolve_options
 
 NUM_ACTIONS = len(ACTIONS)
 NO_ACTION = NUM_ACTIONS  # "previous_action" index at the start of an episode
-SCENE_SAMPLING = ("savn", "partition")
-# SAVN's choices first: they are the defaults (see the module docstring).
-TARGET_SAMPLING = ("instances", "classes")
-TARGET_EMBEDDINGS = ("episode_file", "glove_file")
 
-# Backend name -> the module whose make_backend(config) builds it (imported lazily:
-# MiniWorld, AI2-THOR and h5py cost nothing until used).
-BACKEND_MODULES: dict[str, str] = {
-    "savn_offline": "dve_rllib.navigation.backends.offline.backend",
-    "miniworld": "dve_rllib.navigation.backends.miniworld.backend",
-    "ai2thor": "dve_rllib.navigation.backends.ai2thor.backend",
-}
-
-DEFAULT_CONFIG: Mapping[str, Any] = {
-    # MiniWorld runs on any machine with the package installed; SAVN's data and
-    # AI2-THOR's Unity build have to be fetched first.
-    "backend": "miniworld",
-    "data_dir": "data/thor_offline_data",
-    "split": "train",
-    "room_types": task.ROOM_TYPES,
-    "scenes": None,
-    "targets": None,
-    "glove_path": None,
-    "max_episode_steps": None,
-    "scene_sampling": "savn",
-    "target_sampling": "instances",
-    "target_embedding": "episode_file",
-    "seed": 0,
-    "vector_index": None,
-    "num_envs_per_env_runner": 1,
-}
 # Keys that tell envs apart but not their backends (see _shared_backend).
 _STREAM_KEYS = (
     "seed",
@@ -157,13 +128,6 @@ _STREAM_KEYS = (
     "target_sampling",
     "target_embedding",
 )
-
-
-def check_choice(key: str, value: Any, allowed: Sequence[str]) -> str:
-    """``value`` if it is one of ``allowed``; ValueError naming the key otherwise."""
-    if not isinstance(value, str) or value not in allowed:
-        raise ValueError(f"{key} {value!r}: allowed are {', '.join(allowed)}")
-    return value
 
 
 def make_backend(name: str, config: Mapping[str, Any]):
@@ -251,46 +215,29 @@ class NavigationEnv(gym.Env):
         config = {} if config is None else config
         self.worker_index = int(getattr(config, "worker_index", 0) or 0)
         self.num_workers = int(getattr(config, "num_workers", 0) or 0)
-        # The backend's keys pass through: the whole config goes to it.
-        merged = resolve_options(config, DEFAULT_CONFIG, unknown="keep")
-        if merged["vector_index"] is not None:
-            vector_index = merged["vector_index"]
+        checked = NavigationConfig.from_env_config(config)
+        checked.check_paths()
+        if checked.vector_index is not None:
+            vector_index = checked.vector_index
         elif vector_index is None:
             vector_index = getattr(config, "vector_index", 0) or 0
         self.vector_index = int(vector_index)
-        self.config = merged
+        self.navigation_config = checked
+        # The backend's keys pass through: the whole config goes to it.
+        merged = self.config = dict(checked.options)
 
-        self.split = task.check_split(merged["split"])
-        self.scene_sampling = merged["scene_sampling"]
-        if self.scene_sampling not in SCENE_SAMPLING:
-            raise ValueError(
-                f"scene_sampling {self.scene_sampling!r}: allowed are {', '.join(SCENE_SAMPLING)}"
-            )
-        max_steps = merged["max_episode_steps"]
-        if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
-            raise ValueError(f"max_episode_steps {max_steps!r}: expected a positive int or None")
-        self.max_episode_steps = max_steps
-        self.target_sampling = check_choice(
-            "target_sampling", merged["target_sampling"], TARGET_SAMPLING
-        )
-        self.target_embedding = check_choice(
-            "target_embedding", merged["target_embedding"], TARGET_EMBEDDINGS
-        )
-        self.num_envs_per_env_runner = int(merged["num_envs_per_env_runner"])
-        if self.num_envs_per_env_runner < 1:
-            raise ValueError(
-                f"num_envs_per_env_runner {merged['num_envs_per_env_runner']!r}: expected >= 1"
-            )
-        self.seed_value = int(merged["seed"])
+        self.split = checked.split
+        self.scene_sampling = checked.scene_sampling
+        self.max_episode_steps = checked.max_episode_steps
+        self.target_sampling = checked.target_sampling
+        self.target_embedding = checked.target_embedding
+        self.num_envs_per_env_runner = checked.num_envs_per_env_runner
+        self.seed_value = checked.seed
+        self.backend = _shared_backend(checked.backend, merged)
 
-        backend_name = merged["backend"]
-        if backend_name not in BACKEND_MODULES:
-            raise ValueError(f"backend {backend_name!r}: allowed are {', '.join(BACKEND_MODULES)}")
-        self.backend = _shared_backend(backend_name, merged)
-
-        self.room_types, self.scenes_by_room = self._resolve_scenes(merged)
-        self.glove_path, self.glove = self._resolve_glove(merged)
-        self.targets_by_room = self._resolve_targets(merged)
+        self.room_types, self.scenes_by_room = self._resolve_scenes(checked)
+        self.glove_path, self.glove = self._resolve_glove(checked)
+        self.targets_by_room = self._resolve_targets(checked)
 
         self.observation_space = gym.spaces.Dict(
             {
@@ -326,19 +273,13 @@ class NavigationEnv(gym.Env):
 
     # ------------------------------------------------------------------ config
 
-    def _resolve_scenes(self, config) -> tuple[tuple[str, ...], dict[str, list[str]]]:
-        room_types = config["room_types"]
-        if isinstance(room_types, str):
-            room_types = [room_types]
-        room_types = tuple(dict.fromkeys(task.check_room_type(r) for r in room_types))
-        if not room_types:
-            raise ValueError("room_types: expected at least one of " + ", ".join(task.ROOM_TYPES))
-        scenes = config["scenes"]
+    def _resolve_scenes(
+        self, config: NavigationConfig
+    ) -> tuple[tuple[str, ...], dict[str, list[str]]]:
+        room_types, scenes = config.room_types, config.scenes
         if scenes is None:
             by_room = {r: list(self.backend.scene_names(self.split, r)) for r in room_types}
             return room_types, by_room
-        if isinstance(scenes, str):
-            scenes = [scenes]
         known = {
             name: room
             for split in task.SPLITS
@@ -350,7 +291,7 @@ class NavigationEnv(gym.Env):
             if name not in known:
                 examples = ", ".join(self.backend.scene_names("train", "kitchen")[:2])
                 raise ValueError(
-                    f"scene {name!r}: not a scene of backend {config['backend']!r} "
+                    f"scene {name!r}: not a scene of backend {config.backend!r} "
                     f"(e.g. {examples}; see task.scene_names)"
                 )
             room = known[name]
@@ -363,10 +304,8 @@ class NavigationEnv(gym.Env):
                 by_room[room].append(name)
         return tuple(r for r in room_types if r in by_room), by_room
 
-    def _resolve_glove(self, config) -> tuple[Path, dict[str, np.ndarray]]:
-        from dve_rllib.navigation.backends.offline.format import load_glove
-
-        path = config["glove_path"]
+    def _resolve_glove(self, config: NavigationConfig) -> tuple[Path, dict[str, np.ndarray]]:
+        path = config.glove_path
         if path is None:
             backend_path = getattr(self.backend, "glove_path", None)
             path = backend_path() if backend_path is not None else None
@@ -375,13 +314,10 @@ class NavigationEnv(gym.Env):
         path = Path(path).expanduser()
         return path, load_glove(path)
 
-    def _resolve_targets(self, config) -> dict[str, tuple[str, ...]]:
-        requested = config["targets"]
-        if isinstance(requested, str):
-            requested = [requested]
+    def _resolve_targets(self, config: NavigationConfig) -> dict[str, tuple[str, ...]]:
+        requested = None if config.targets is None else list(config.targets)
         if requested is not None:
             for target in requested:
-                task.check_target(target)
                 if target not in self.glove:
                     raise ValueError(
                         f"target class {target!r} has no GloVe vector in {str(self.glove_path)!r}; "

@@ -38,7 +38,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-from dve_rllib.options import is_int
+from dve_rllib.options import is_int, suggestion
 
 PROCGEN_GAMES: tuple[str, ...] = (
     "bigfish",
@@ -260,6 +260,12 @@ def _level_range(config: Mapping[str, Any], exploration: bool) -> dict[str, int]
 def _parse_config(config: Mapping[str, Any] | None) -> _Settings:
     """Validate an env config; raise ValueError naming the bad key and what is allowed."""
     config = {} if config is None else config
+    name = config.get("env_name")
+    if isinstance(name, str) and name not in _ALL_GAMES:
+        raise ValueError(
+            f"env_name {name!r} is not allowed (not a ProcGen game)"
+            f"{suggestion(name, PROCGEN_GAMES)} Allowed: {', '.join(PROCGEN_GAMES)}"
+        )
     unknown = sorted(str(k) for k in config if k not in _ALLOWED_KEYS)
     if unknown:
         raise ValueError(

@@ -30,6 +30,14 @@ from dve_rllib.navigation.backends.offline.format import (
 )
 from dve_rllib.navigation.lattice import LatticeScene
 
+# The config keys this backend reads, with their defaults (see SavnOfflineBackend).
+DEFAULT_CONFIG: dict[str, Any] = {
+    "data_dir": "data/thor_offline_data",
+    "images_file_name": FEATURES_FILE,
+    "episodes_dir": None,
+    "feature_cache_size": 128,
+}
+
 
 class SavnOfflineBackend:
     """The "savn_offline" backend: SAVN's scenes from its offline data, loaded once and cached.
@@ -45,8 +53,10 @@ class SavnOfflineBackend:
     name = "savn_offline"
 
     def __init__(self, config: Mapping[str, Any]):
-        self.data_dir = check_data_dir(config.get("data_dir") or "data/thor_offline_data")
-        self.images_file_name = str(config.get("images_file_name") or FEATURES_FILE)
+        self.data_dir = check_data_dir(config.get("data_dir") or DEFAULT_CONFIG["data_dir"])
+        self.images_file_name = str(
+            config.get("images_file_name") or DEFAULT_CONFIG["images_file_name"]
+        )
         self.kind = observation_kind(self.images_file_name)
         episodes_dir = config.get("episodes_dir")
         self.episodes_dir = (
@@ -57,7 +67,9 @@ class SavnOfflineBackend:
                 f"episodes_dir {str(self.episodes_dir)!r} does not exist (SAVN's episode files "
                 "are the test_val_split/ folder of the allenai/savn repository)"
             )
-        self.cache_size = int(config.get("feature_cache_size", 128))
+        self.cache_size = int(
+            config.get("feature_cache_size", DEFAULT_CONFIG["feature_cache_size"])
+        )
         self._scenes: dict[str, LatticeScene] = {}
         self._episodes: dict[tuple[str, str], list[SavnEpisode]] = {}
 
