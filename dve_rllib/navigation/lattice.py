@@ -276,6 +276,33 @@ class FrameCache:
         return frame
 
 
+class FrameObserver:
+    """A rendered scene's ``observe``: the frame of a state key, from ``cache`` or ``render(key)``.
+
+    A key that is not a state of the scene is a ValueError naming it.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        successors: Mapping[str, Any],
+        cache: FrameCache,
+        render: Callable[[str], np.ndarray],
+    ):
+        self.name = name
+        self.successors = successors
+        self.cache = cache
+        self.render = render
+
+    def __call__(self, key: str) -> np.ndarray:
+        if key not in self.successors:
+            raise ValueError(
+                f"state key {key!r} is not a state of scene {self.name!r} "
+                f"(its {len(self.successors)} states are the keys of its successors)"
+            )
+        return self.cache.get(self.name, key, lambda: self.render(key))
+
+
 def write_scene_cache(path: Path, successors, visible, **extra: Any) -> None:
     """Writes a built lattice (and ``extra`` JSON fields) to ``path``, atomically.
 

@@ -112,3 +112,23 @@ def test_imports_stay_light():
 
     loaded = modules_loaded_by("import dve_rllib.procgen.env, dve_rllib.navigation")
     assert top_level(loaded, ("ray", "h5py", "networkx", "miniworld", "torch")) == []
+
+
+def test_a_frame_observer_renders_a_state_once_and_refuses_other_keys():
+    import numpy as np
+
+    from dve_rllib.navigation.lattice import FrameCache, FrameObserver
+
+    rendered = []
+
+    def render(key: str) -> np.ndarray:
+        rendered.append(key)
+        return np.zeros((2, 2, 3), np.uint8)
+
+    observe = FrameObserver("room", {"0.00|0.00|0|0": frozenset()}, FrameCache(4), render)
+    first = observe("0.00|0.00|0|0")
+    assert observe("0.00|0.00|0|0") is first and rendered == ["0.00|0.00|0|0"]
+    assert not first.flags.writeable
+    with pytest.raises(ValueError) as raised:
+        observe("1.00|0.00|0|0")
+    assert "'1.00|0.00|0|0' is not a state of scene 'room'" in str(raised.value)

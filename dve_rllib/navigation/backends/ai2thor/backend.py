@@ -92,6 +92,7 @@ NavigationEnv passes its whole config; ``AI2ThorBackend(config)`` rejects them):
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import json
@@ -120,6 +121,7 @@ from dve_rllib.navigation.lattice import (
     ROTATIONS,
     AgentState,
     FrameCache,
+    FrameObserver,
     LatticeScene,
     largest_component,
     lattice_successors,
@@ -360,7 +362,9 @@ class AI2ThorBackend:
             room_type=task.room_type_of(savn),
             successors=successors,
             visible_objects=visible,
-            observe=self._observer(savn, successors),
+            observe=FrameObserver(
+                savn, successors, self._frames, functools.partial(self._render, savn)
+            ),
         )
         self._scenes[savn] = scene
         return scene
@@ -506,45 +510,31 @@ class AI2ThorBackend:
         visible = {object_id: keys for object_id, keys in visible.items() if keys}
         return successors, visible, {point: heights[point] for point in kept}
 
-    def _observer(self, savn: str, successors: Mapping[str, Any]) -> Callable[[str], np.ndarray]:
+    def _render(self, savn: str, key: str) -> np.ndarray:
+        """The frame of state ``key`` of scene ``savn``, teleported to and rendered."""
         width, height = self.config["frame_width"], self.config["frame_height"]
+        self._load(savn)
+        state = parse_key(key)
+        event = self._teleport(state, self._heights[savn][(state.x, state.z)], True)
+        if not event.metadata.get("lastActionSuccess", False):
+            raise RuntimeError(
+                f"TeleportFull to {key!r} in scene {savn!r} failed: "
+                f"{event.metadata.get('errorMessage')!r}"
+            )
+        frame = getattr(event, "frame", None)
+        if frame is None:
+            raise RuntimeError(
+                f"no frame for {key!r} in scene {savn!r}: the Controller renders no "
+                "images (headless=True?)"
+            )
+        frame = np.asarray(frame, dtype=np.uint8)
+        if frame.shape != (height, width, 3):
+            from PIL import Image
 
-        def observe(key: str) -> np.ndarray:
-            if key not in successors:
-                raise ValueError(
-                    f"state key {key!r} is not a state of scene {savn!r} "
-                    f"(its {len(successors)} states are the keys of its successors)"
-                )
-
-            def render() -> np.ndarray:
-                self._load(savn)
-                state = parse_key(key)
-                event = self._teleport(state, self._heights[savn][(state.x, state.z)], True)
-                if not event.metadata.get("lastActionSuccess", False):
-                    raise RuntimeError(
-                        f"TeleportFull to {key!r} in scene {savn!r} failed: "
-                        f"{event.metadata.get('errorMessage')!r}"
-                    )
-                frame = getattr(event, "frame", None)
-                if frame is None:
-                    raise RuntimeError(
-                        f"no frame for {key!r} in scene {savn!r}: the Controller renders no "
-                        "images (headless=True?)"
-                    )
-                frame = np.asarray(frame, dtype=np.uint8)
-                if frame.shape != (height, width, 3):
-                    from PIL import Image
-
-                    frame = np.asarray(
-                        Image.fromarray(frame[..., :3]).resize(
-                            (width, height), Image.Resampling.BILINEAR
-                        )
-                    )
-                return np.array(frame, dtype=np.uint8, copy=True)
-
-            return self._frames.get(savn, key, render)
-
-        return observe
+            frame = np.asarray(
+                Image.fromarray(frame[..., :3]).resize((width, height), Image.Resampling.BILINEAR)
+            )
+        return np.array(frame, dtype=np.uint8, copy=True)
 
     # ------------------------------------------------------------- disk cache
 

@@ -76,6 +76,7 @@ from dve_rllib.navigation.lattice import (
     HORIZONS,
     ROTATIONS,
     FrameCache,
+    FrameObserver,
     LatticeScene,
     parse_key,
     read_scene_cache,
@@ -143,27 +144,18 @@ def build_scene(
 
 
 def _scene(spec, config, successors, visible, cache: FrameCache) -> LatticeScene:
-    def observe(key: str) -> np.ndarray:
-        if key not in successors:
-            raise ValueError(
-                f"state key {key!r} is not a state of scene {spec.name!r} "
-                f"(its {len(successors)} states are the keys of its successors)"
-            )
-
-        def render() -> np.ndarray:
-            renderer = world(config)
-            renderer.load(spec, config["camera_height"], config["field_of_view"])
-            renderer.set_state(parse_key(key))
-            return renderer.frame()
-
-        return cache.get(spec.name, key, render)
+    def render(key: str) -> np.ndarray:
+        renderer = world(config)
+        renderer.load(spec, config["camera_height"], config["field_of_view"])
+        renderer.set_state(parse_key(key))
+        return renderer.frame()
 
     return LatticeScene(
         name=spec.name,
         room_type=spec.room_type,
         successors=successors,
         visible_objects=visible,
-        observe=observe,
+        observe=FrameObserver(spec.name, successors, cache, render),
     )
 
 
