@@ -19,7 +19,7 @@ from types import MappingProxyType
 from typing import Any
 
 from dve_rllib.navigation import task
-from dve_rllib.navigation.backends.offline.format import check_data_dir
+from dve_rllib.navigation.backends.offline.savn_format import check_data_dir
 from dve_rllib.options import is_int, suggestion
 
 SCENE_SAMPLING = ("savn", "partition")

@@ -105,7 +105,7 @@ import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation import metrics, task
-from dve_rllib.navigation.backends.offline.format import load_glove
+from dve_rllib.navigation.backends.offline.savn_format import load_glove
 from dve_rllib.navigation.config import BACKEND_MODULES, NavigationConfig
 from dve_rllib.navigation.lattice import (
     ACTIONS,

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from dve_rllib.navigation import task
-from dve_rllib.navigation.backends.offline import format as savn_format
+from dve_rllib.navigation.backends.offline import savn_format
 from dve_rllib.navigation.lattice import HORIZONS, ROTATIONS, state_key
 
 FREE_CELLS = [(0.0, 0.25), (0.5, 0.25), (0.0, 0.0), (0.25, 0.0), (0.5, 0.0)]

@@ -277,7 +277,7 @@ def test_exporter_writes_savn_offline_format(tmp_path, backend, scene):
 
 
 def test_exported_scene_loads_with_savn_format_reader(tmp_path, backend, scene):
-    savn_format = pytest.importorskip("dve_rllib.navigation.backends.offline.format")
+    savn_format = pytest.importorskip("dve_rllib.navigation.backends.offline.savn_format")
     mx.export_savn_offline(backend, [SCENE], tmp_path, features=None, savn_names=False)
     assert not (tmp_path / SCENE / "resnet18_featuremap.hdf5").exists()
     loaded = savn_format.load_scene(

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 
 from dve_rllib.navigation.backends.miniworld.backend import DEFAULT_CONFIG
-from dve_rllib.navigation.backends.offline import format as savn_format
+from dve_rllib.navigation.backends.offline import savn_format
 from tests.cli.in_process import rllib
 from tests.fresh_interpreter import modules_loaded_by, top_level
 

@@ -44,7 +44,7 @@ def test_targets_rewards_and_lengths():
 
 
 def test_shipped_glove_file_holds_the_16_evaluated_classes():
-    from dve_rllib.navigation.backends.offline.format import load_glove
+    from dve_rllib.navigation.backends.offline.savn_format import load_glove
 
     glove = load_glove(task.default_glove_path())
     assert set(glove) == set(task.ALL_TARGETS) - {"CoffeeMaker", "LightSwitch"}

@@ -14,7 +14,7 @@ import pytest
 from networkx.readwrite import json_graph
 from tests.navigation.savn_tiny_data import FRAME_SHAPE, FREE_CELLS, C, D
 
-from dve_rllib.navigation.backends.offline import format as savn_format
+from dve_rllib.navigation.backends.offline import savn_format
 from dve_rllib.navigation.lattice import state_key
 
 

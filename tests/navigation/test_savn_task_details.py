@@ -19,7 +19,7 @@ from tests.navigation.savn_tiny_data import FREE_CELLS, C, D
 from dve_rllib.experiments.env_configs import check_env_config
 from dve_rllib.experiments.errors import ExperimentError
 from dve_rllib.navigation import task
-from dve_rllib.navigation.backends.offline import format as savn_format
+from dve_rllib.navigation.backends.offline import savn_format
 from dve_rllib.navigation.env import NavigationEnv
 from dve_rllib.navigation.lattice import HORIZONS, state_key
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from dve_rllib.navigation.backends.offline import codec as savn_codec
+from dve_rllib.navigation.backends.offline import savn_codec
 
 
 class _StridedTensorToPickle:

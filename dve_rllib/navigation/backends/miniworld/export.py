@@ -18,7 +18,7 @@ import numpy as np
 
 from dve_rllib.navigation.backends.miniworld.backend import MiniWorldBackend, make_backend
 from dve_rllib.navigation.backends.miniworld.scenes import parse_scene_name, scene_names
-from dve_rllib.navigation.backends.offline import format as savn_format
+from dve_rllib.navigation.backends.offline import savn_format
 
 __all__ = ["expand_scene_names", "export_savn_offline", "random_projection_features"]
 

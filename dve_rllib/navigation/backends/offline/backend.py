@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from dve_rllib.navigation import task
-from dve_rllib.navigation.backends.offline.format import (
+from dve_rllib.navigation.backends.offline.savn_format import (
     FEATURE_SHAPE,
     FEATURES_FILE,
     GLOVE_FILE,

@@ -49,8 +49,8 @@ from typing import Any
 import numpy as np
 
 from dve_rllib.navigation import task
-from dve_rllib.navigation.backends.offline import codec as savn_codec
-from dve_rllib.navigation.backends.offline.codec import PickledTensor, ThorAgentState
+from dve_rllib.navigation.backends.offline import savn_codec
+from dve_rllib.navigation.backends.offline.savn_codec import PickledTensor, ThorAgentState
 from dve_rllib.navigation.lattice import (
     LatticeScene,
     lattice_successors,
