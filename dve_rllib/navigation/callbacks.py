@@ -1,15 +1,8 @@
-"""SAVN's navigation metrics in RLlib's results: success, SPL and total reward per episode.
+"""NavigationMetrics: SAVN's success, SPL and total reward per episode in RLlib's results.
 
-``config.callbacks(NavigationMetrics)`` (``callbacks: dve_rllib.navigation.
-rllib_callbacks.NavigationMetrics`` in YAML) logs, at the end of every
-episode, the episode's record from its last info (``metrics.episode_metrics``)
-into the env runner's metrics logger, under ``env_runners/navigation/``
-(``evaluation/env_runners/navigation/`` for the evaluation runners):
-``success``, ``spl``, ``total_reward``, ``episode_length`` overall, the same
-per room type (``<room_type>/spl``, ...), and per SAVN bucket
-(``GreaterThan/1/spl``, ...). Each is a mean over the last
-``metrics_num_episodes_for_smoothing`` episodes, as RLlib's own episode
-return is.
+``config.callbacks(NavigationMetrics)`` (``callbacks:
+dve_rllib.navigation.callbacks.NavigationMetrics`` in YAML) logs them under
+``env_runners/navigation/``, overall, per room type and per SAVN bucket.
 """
 
 from __future__ import annotations

@@ -1,92 +1,12 @@
-"""SAVN's visual navigation task as a gymnasium env, over any scene backend.
+"""SAVN's object-goal navigation as a gymnasium env, over any scene backend.
 
-``NavigationEnv(config)``: find an instance of a target object type and call
-Done while it is visible (Wortsman et al., "Learning to Learn How to Learn",
-CVPR 2019; the task of the DVE paper's navigation experiments). The rules
-are SAVN's (see ``task.py`` and ``lattice.py``): 6 actions in
-``lattice.ACTIONS`` order; a blocked move leaves the state unchanged; Done
-always ends the episode (SAVN's default ``strict_done``) and succeeds iff a
-target instance is visible; reward -0.01 per step and +5 for a successful
-Done; at most 30 steps in training, 100 in evaluation (200 in living rooms).
-
-Config keys (a dict or RLlib's EnvContext), defaults in ``DEFAULT_CONFIG``:
-
-- ``backend``: "miniworld" (default: the embedded simulator, runs
-  anywhere), "savn_offline" (SAVN's offline data, ``savn_backend.py``) or
-  "ai2thor" (the live simulator; each module's ``make_backend(config)``); the
-  whole config goes to the backend, which reads its own keys (savn_offline:
-  ``data_dir``, ``images_file_name``, ``episodes_dir``, ``feature_cache_size``).
-- ``split``: train, val or test; ``room_types``: a subset of
-  ``task.ROOM_TYPES``; ``scenes``: an explicit list (overrides the split's
-  scenes; their room types must be among ``room_types``).
-- ``targets``: restrict the target classes; ``glove_path``: a GloVe file
-  (SAVN's HDF5 or JSON); by default the backend's (SAVN's
-  data/thor_glove/glove_map300d.hdf5 next to data_dir) or the 16 vectors
-  shipped with the package, and the default targets are the room type's
-  that have a vector there (the shipped file lacks CoffeeMaker and
-  LightSwitch, as SAVN's evaluation episodes do).
-- ``max_episode_steps``: an int for every episode, or None for SAVN's
-  per-split and per-room limit.
-- ``target_sampling``: how a drawn episode (training, and val/test without
-  ``episodes_dir``) picks its target class among those present in the scene:
-  "instances" (default, SAVN's ``BasicEpisode``: one entry per object
-  instance of ``visible_object_map.json``, so a class with k instances is k
-  times as likely as a class with one) or "classes" (uniform over classes).
-- ``target_embedding``: the "target" vector of SAVN's fixed val/test
-  episodes (``episodes_dir``): "episode_file" (default, SAVN's
-  ``TestValEpisode``: the episode pickle's own ``glove_embedding``) or
-  "glove_file" (the vector of ``glove_path``, as drawn episodes use).
-- ``scene_sampling`` (training only): "savn", each env cycles through the
-  room types in its own seeded order and draws a random scene of the type
-  each episode (SAVN's A3C workers, which all see every training scene);
-  "partition", each env runner gets a disjoint slice of the training
-  scenes (interleaved by room type, so each slice mixes them; cut as
-  AllenAct's ``_partition_inds``; repeated only when there are more runners
-  than scenes) and draws its scenes uniformly from it.
-- ``seed``: the base seed. Every env draws from its own stream,
-  SeedSequence([seed, worker_index, vector_index]).
-- ``vector_index``: which sub-env of its runner this env is. RLlib 2.60
-  builds the sub-envs of a runner with ``gym.make_vec``, which hands every
-  one the same EnvContext (vector_index 0), so the registered creator
-  :func:`make_navigation_env` numbers them itself with a per-process
-  counter per worker index; set this key to override (needed with
-  asynchronous vectorization, where each sub-env has its own process).
-- ``num_envs_per_env_runner``: the sub-envs per runner, used only to split
-  the evaluation episodes among them (default 1: sub-envs of one runner
-  then repeat each other's episodes).
-
-Evaluation (val and test): the episodes are a fixed, ordered sequence, the
-same whatever the runners: episode i is of room type i mod R and of that
-room type's (i div R)-th scene in order (cycling); its start and target are
-drawn from SeedSequence([seed, split, i]) ("in order" over all scenes of the
-split), or, with ``episodes_dir``, it is that room type's (i div R)-th
-episode of SAVN's pickled file. Env runner r of n (sub-env v of V) plays
-episodes j, j + nV, j + 2nV, ... with j = rV + v, so the runners share the
-sequence out without overlap; reset(seed=...) starts the env's share again.
-
-``reset(options={"scene": name, "target": type, "start": key})`` plays that
-episode instead (start optional: drawn at random); for tests and for replaying
-given episodes.
-
-Observation, a Dict: "visual" (the backend's space: SAVN's ResNet features
-float32 (512, 7, 7), or RGB frames uint8 (H, W, 3)), "target" (GloVe, float32
-(300,)) and "previous_action" (float32 one-hot (7,): the 6 actions, and
-"none" at the start of an episode). The model keeps its own action
-distribution, as SAVN's does.
-
-info on every step: scene, room_type, target, success (a successful Done),
-last_action_success, shortest_path_length (L: nodes from the start to the
-nearest state that sees a target, None if unreachable), episode_step; at
-the episode's end also spl, path_length (P: actions, Done included) and
-total_reward (see ``metrics.py``).
-
-A backend is any object with ``scene_names(split, room_type) -> list[str]``,
-``load_scene(name) -> LatticeScene`` (cached by the backend) and
-``observation_space() -> gym.Space``; optionally ``glove_path()`` (its
-default GloVe file or None), ``fixed_episodes(split, room_type)`` (a list
-of ``savn_format.SavnEpisode`` or None) and ``close()``. Backends are shared
-by the envs of one process that have the same config (one copy of each
-scene per runner).
+``NavigationEnv(env_config)``: find an instance of a target object class and
+call Done while it is visible (Wortsman et al., CVPR 2019; the task of the
+DVE paper's navigation experiments). The config is checked by
+``config.NavigationConfig``; the task's rules are ``task.py`` and
+``lattice.py``. ``make_navigation_env`` is RLlib's env creator
+("navigation"). The keys, the evaluation order and the backend protocol are
+in docs/navigation.md.
 """
 
 from __future__ import annotations

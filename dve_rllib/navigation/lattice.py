@@ -1,14 +1,9 @@
-"""SAVN's navigation lattice: agent states, their keys, the stepping rule, shortest paths.
+"""SAVN's navigation lattice: agent states, their keys, the stepping rule, scenes, shortest paths.
 
-Shared by every scene backend (SAVN's offline data, the live AI2-THOR
-simulator, MiniWorld): a scene is a directed graph over agent states, the
-objects visible from each state, and a way to look from a state.
-
-A state is a position on a 0.25 m grid, a heading in steps of 45 degrees and
-a camera horizon of 0 or 30 degrees; its key is SAVN's
-``"{x:0.2f}|{z:0.2f}|{rotation:d}|{horizon:d}"``. An action moves to the state
-that SAVN's rule predicts (``next_state``) when the scene's graph has that
-edge; otherwise it fails and the state stays as it was.
+Shared by every scene backend: a ``LatticeScene`` is a directed graph over
+agent states, the objects visible from each state and a way to look from a
+state. ``FrameCache``, ``FrameObserver`` and the scene cache files serve the
+rendering backends.
 """
 
 from __future__ import annotations

@@ -1,21 +1,7 @@
-"""Navigation metrics as SAVN computes them: success, SPL, and the "GreaterThan" buckets.
+"""Navigation metrics as SAVN computes them: success, SPL and the "GreaterThan" buckets.
 
-SAVN (``runners/train_util.py``: ``compute_spl``, ``get_bucketed_metrics``;
-``main_eval.py`` averages each key over the episodes that report it):
-
-- L, the shortest path length, counts *nodes*: ``len(nx.shortest_path(...))``
-  to the nearest state from which a goal instance is visible, so a start
-  that already sees the target has L = 1.
-- P, the agent's path length, is the episode length: the number of actions
-  taken, Done included (``player.eps_len``). An optimal agent makes L - 1
-  moves and then Done, L actions, so SPL = 1.
-- SPL = success * L / max(P, L). SAVN writes L / P for a success; a success
-  always has P >= L, so the two agree.
-- Buckets: "GreaterThan/1" and "GreaterThan/5" hold the episodes with
-  L >= 1 and L >= 5 (SAVN's test is ``best_path_length >= i`` despite the
-  name; its README labels them "SPL >= 1" and "SPL >= 5"). An episode
-  whose target is unreachable (SAVN's L = inf; None here) falls in both,
-  with success and SPL 0.
+How SAVN counts L, P and the buckets is in docs/navigation.md ("SAVN's
+rules, from SAVN's code").
 """
 
 from __future__ import annotations

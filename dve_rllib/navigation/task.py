@@ -1,22 +1,7 @@
 """SAVN's navigation task as data: scenes, splits, targets, rewards, episode lengths.
 
-Everything here is taken from SAVN's code (allenai/savn: ``datasets/constants.py``,
-``datasets/scene_util.py``, ``datasets/data.py``, ``utils/flag_parser.py``,
-``runners/*_val.py`` and the episode files in ``test_val_split/``):
-
-- AI2-THOR's 120 scenes, 30 per room type: FloorPlan1-30 (kitchen),
-  201-230 (living room), 301-330 (bedroom), 401-430 (bathroom). SAVN's data
-  names kitchens and living rooms ``FloorPlan{N}_physics`` and bedrooms and
-  bathrooms plain ``FloorPlan{N}`` (``scene_util.get_scenes`` strips the
-  suffix from 20-character names containing "n3" or "n4").
-- Splits per room type (offsets within each hundred): train 1-20, val the
-  odd 21-29, test the even 22-30 (the scenes of SAVN's ``*_val.pkl`` and
-  ``*_test.pkl``).
-- Targets per room type (SAVN's ``*_OBJECT_CLASS_LIST``).
-- Reward: -0.01 per step; a successful Done is paid +5 instead (SAVN's
-  ``judge`` replaces the step penalty, it does not add to it).
-- Episode length limit: 30 in training (``--max-episode-length``), 100 in
-  evaluation and 200 for living rooms (``nonadaptivea3c_val``).
+All taken from allenai/savn's code (its sources are listed in
+docs/navigation.md, "SAVN's rules, from SAVN's code").
 """
 
 from __future__ import annotations

@@ -1,28 +1,10 @@
 """SAVNConfig and SAVN: the self-adaptive navigation agent (Wortsman et al. 2019) on DVEIMPALA.
 
-SAVN is DVEIMPALA with :class:`~dve_rllib.navigation.savn.module.SAVNRLModule`:
-inside every episode the policy takes SGD steps on a learned interaction
-loss (``.savn(savn_inner_lr=1e-4, savn_window_steps=6,
-savn_max_inner_steps=4)``, SAVN's ``inner_lr``, ``num_steps`` and
-``gradient_limit``), and the learner's loss (V-trace, + L_CC with the DVE
-critic) differentiates through those steps into the initial weights and the
-learned loss. The paper's rows: SAVN is ``dve_value_head="scalar"``,
-Dynamic SAVN is ``dve_value_head="dve"`` with an L_CC schedule, L_CC coming
-from the one :class:`~dve_rllib.algorithms.cc_loss.CCLossMixin` that
-DVEIMPALA's learner uses (the learner class is DVEIMPALA's).
-
-What differs from SAVN's A3C, besides IMPALA for A3C (``dve_impala.py``):
-SAVN's worker computes the meta-gradient of its own episode on the weights
-it sampled with; here the env runners sample episodes with the weights they
-last received and the learner replays them with its current weights, so the
-adapted weights it rebuilds can differ from the ones that acted (V-trace's
-importance ratios correct for that, as for any policy lag), and one update
-averages the loss over the several episodes of a train batch.
-
-The learner needs every episode whole, from its first step: SAVNConfig
-samples with ``batch_mode="complete_episodes"`` and model_config
-``max_seq_len`` must exceed the longest episode (the env's step limit + 1
-for IMPALA's bootstrap step); the module says so if a row starts mid-episode.
+DVEIMPALA with ``SAVNRLModule``, whose policy takes SGD steps on a learned
+loss inside every episode (``.savn(...)``: SAVN's ``inner_lr``,
+``num_steps`` and ``gradient_limit``); the learner differentiates through
+them. SAVNConfig samples complete episodes. How it differs from SAVN's A3C
+is in docs/navigation.md.
 """
 
 from __future__ import annotations
@@ -35,6 +17,7 @@ from ray.rllib.utils.annotations import override
 
 from dve_rllib.algorithms.config_checks import check_owned_model_keys
 from dve_rllib.algorithms.dve_impala import DVEIMPALA, DVEIMPALAConfig
+from dve_rllib.navigation.savn.module import SAVNRLModule, check_savn_options
 from dve_rllib.options import SAVN_DEFAULTS
 
 
@@ -77,8 +60,6 @@ class SAVNConfig(DVEIMPALAConfig):
     @override(DVEIMPALAConfig)
     def validate(self) -> None:
         super().validate()
-        from dve_rllib.navigation.savn.module import check_savn_options
-
         check_savn_options(self.savn_model_config())
         if self.batch_mode != "complete_episodes":
             raise ValueError(
@@ -89,8 +70,6 @@ class SAVNConfig(DVEIMPALAConfig):
 
     @override(DVEIMPALAConfig)
     def get_default_rl_module_spec(self) -> RLModuleSpec:
-        from dve_rllib.navigation.savn.module import SAVNRLModule
-
         return RLModuleSpec(module_class=SAVNRLModule)
 
     def savn_model_config(self) -> dict[str, Any]:

@@ -1,29 +1,8 @@
-"""SAVN's pretrained weights as a checkpoint that ``rllib evaluate`` reads.
+"""SAVN's published weights as a checkpoint that ``rllib evaluate`` reads.
 
-``rllib navigation import-savn-weights WEIGHTS --out DIR`` (this module's
-:func:`import_savn_weights`) reads one of allenai/savn's published agents
-(``pretrained_models/nonadaptivea3c_pretrained.dat``: SAVN's BaseModel, the
-non-adaptive A3C; ``savn_pretrained.dat``: SAVN) and writes an RLlib
-algorithm checkpoint of the project's counterpart:
-
-- the BaseModel: algorithm DVEIMPALA with the settings of the tuned example
-  ``ai2thor_a3c`` (the paper's "A3C" row: scalar critic, LSTM 512);
-- SAVN: algorithm SAVN with those of ``ai2thor_savn`` (the "SAVN" row), the
-  learned loss's ``ll_*`` tensors in the module's ``_learned_loss``.
-
-The file's kind is told by its keys (SAVN's has ``ll_*`` ones). The example's
-``data_dir`` becomes ``data_dir`` (SAVN's ``data/thor_offline_data``), which
-must exist: the env built on it gives the module its observation space (SAVN's
-ResNet features, 512 x 7 x 7), and ``rllib evaluate`` plays on it.
-
-What is written is what RLlib's ``Algorithm.save_to_path`` writes for these
-parts: ``rllib_checkpoint.json``, ``class_and_ctor_args.pkl`` (the algorithm
-class and its config's state) and the learner's module at
-``learner_group/learner/rl_module/default_policy``, then the project's
-signed ``dve_manifest.json``. There is no optimiser, env runner or training
-state: it is an agent to evaluate (``rllib evaluate``, ``navigation-select``),
-not a run to resume. The checkpoint is written beside ``out`` and renamed
-into place, so a failure leaves nothing half-written.
+``import_savn_weights`` (``rllib navigation import-savn-weights``) writes a
+DVEIMPALA agent (SAVN's BaseModel, with ``ai2thor_a3c``'s settings) or a
+SAVN agent (with ``ai2thor_savn``'s), signed and with no training state.
 """
 
 from __future__ import annotations
@@ -38,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dve_rllib.checkpoint.manifest import write_manifest
+from dve_rllib.navigation.env import NavigationEnv
 from dve_rllib.navigation.savn.weights import (
     SavnWeightsError,
     is_savn_state_dict,
@@ -106,6 +87,7 @@ def import_savn_weights(
 
 def _example_config(example: str, data_dir: Path, overrides: Mapping[str, Any]):
     """(algorithm class, validated AlgorithmConfig) of the tuned example on ``data_dir``."""
+    # Ray and the experiment files are imported where used: importing this module stays light.
     from dve_rllib import experiments
     from dve_rllib.tuned_examples import example_path
 
@@ -127,8 +109,6 @@ def _module_id() -> str:
 
 def _module(config):
     """The learner's MultiRLModule of ``config`` (critic included), on the env's spaces."""
-    from dve_rllib.navigation.env import NavigationEnv
-
     env = NavigationEnv(dict(config.env_config))
     try:
         spaces = {_module_id(): (env.observation_space, env.action_space)}
@@ -142,8 +122,6 @@ def _write_checkpoint(path: Path, algo_cls: type, config, module) -> None:
     import ray
     from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_LEARNER_GROUP, COMPONENT_RL_MODULE
     from ray.rllib.utils.checkpoints import CHECKPOINT_VERSION_LEARNER_AND_ENV_RUNNER
-
-    from dve_rllib.checkpoint.manifest import write_manifest
 
     path.mkdir(parents=True)
     module.save_to_path(path / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER / COMPONENT_RL_MODULE)

@@ -1,50 +1,9 @@
-"""SAVN's pretrained weights on the project's modules: ``savn_pretrained.dat``, ``nonadaptivea3c_pretrained.dat``.
+"""SAVN's published weights on the project's modules (``savn_pretrained.dat`` and the A3C one).
 
-allenai/savn publishes two trained agents (``pretrained_models.tar.gz``),
-each a ``torch.save`` of a model's ``state_dict()`` (``main.py``; read back
-by ``runners/*_val.py`` with ``load_state_dict``):
-
-- ``nonadaptivea3c_pretrained.dat``: SAVN's ``BaseModel``
-  (``models/basemodel.py``), the non-adaptive A3C agent;
-- ``savn_pretrained.dat``: ``SAVN`` (``models/savn.py``), the same layers
-  plus the learned interaction loss, every parameter of which is named
-  ``ll_*`` (``ll_key``, ``ll_linear``, ``ll_tc``: the temporal conv net of
-  ``models/tcn.py``).
-
-BaseModel's layers are the project's navigation model
-(:class:`~dve_rllib.models.encoders.NavigationEncoder` + LSTM + heads in
-:class:`~dve_rllib.models.actor_critic.ActorCriticRLModule`), layer for layer:
-
-===========================  ==========================================
-SAVN (BaseModel)             project module
-===========================  ==========================================
-``conv1.*``                  ``_encoder.conv1.*`` (1x1 conv 512 -> 64)
-``embed_glove.*``            ``_encoder.embed_glove.*`` (300 -> 64)
-``embed_action.*``           ``_encoder.embed_action.*`` (6 -> 10)
-``pointwise.*``              ``_encoder.pointwise.*`` (138 -> 64; the same
-                             channel order: visual, GloVe, action)
-``lstm.weight_ih`` etc.      ``_lstm.weight_ih_l0`` etc. (``nn.LSTMCell``
-                             and a one-layer ``nn.LSTM`` share the gate
-                             order i, f, g, o)
-``actor_linear.*``           ``_pi.*``
-``critic_linear.*``          ``_value_head.mu.*`` (the scalar critic:
-                             ``dve_value_head: scalar``)
-``action_predict_linear.*``  none: BaseModel defines it but its forward
-                             never reads it; dropped
-===========================  ==========================================
-
-SAVN's ``ll_*`` keys go under the SAVN module's learned loss
-(``_learned_loss.<SAVN's key>``, :class:`~dve_rllib.navigation.savn.module.SAVNRLModule`).
-Those that SAVN's ``learned_loss`` never reads (``ll_key``, ``ll_linear``
-and each temporal block's ``ll_conv2``: ``TemporalBlock.net`` applies
-``ll_conv1`` only) are dropped when the module has no place for them.
-
-The file is read with ``torch.load(weights_only=True)``: tensors and
-containers only, no code from the file runs (SAVN's files are plain state
-dicts, in torch 1.0's legacy format or the zip one). Anything that does not
-fit (a key missing or left over, a shape that differs, a file that is not a
-state dict) is one :class:`SavnWeightsError` line naming the file and every
-such key.
+``nonadaptivea3c_pretrained.dat`` (SAVN's BaseModel) and ``savn_pretrained.dat``
+are read with ``torch.load(weights_only=True)`` and mapped layer for layer
+(the table is in docs/navigation.md); anything that does not fit is one
+``SavnWeightsError`` line naming the file and every such key.
 """
 
 from __future__ import annotations

@@ -1,93 +1,10 @@
-"""The live AI2-THOR simulator on SAVN's lattice (``backend: "ai2thor"``).
+"""The "ai2thor" backend: the live AI2-THOR simulator on SAVN's lattice.
 
 ``make_backend(config)`` returns an ``AI2ThorBackend`` whose scenes are
-``LatticeScene`` objects (see ``lattice.py``), built from a running
-``ai2thor.controller.Controller`` (AI2-THOR 5.0.0, the optional extra
-``pip install -e ".[thor]"``). ai2thor is imported only when the real
-Controller is needed: never when ``controller_factory`` is given, so the
-tests run against a fake Controller without ai2thor installed.
-
-Before a Controller is made, ``check_build`` looks for AI2-THOR's Unity
-build on disk only (ai2thor would otherwise ask the network); how, and the
-``MissingBuildError`` that says what is missing, are in ``ai2thor_build``.
-
-Scenes
-------
-The scene names are SAVN's (``task.scene_names``: ``FloorPlan1_physics`` ..
-``FloorPlan230_physics`` for kitchens and living rooms, plain
-``FloorPlan301`` .. ``FloorPlan430`` for bedrooms and bathrooms), so splits,
-room types and episodes agree with the other backends. AI2-THOR 5 names all
-120 iTHOR scenes ``FloorPlan<N>_physics`` (its ``Controller.normalize_scene``
-appends ``_physics`` to a plain ``FloorPlan<N>``), so ``thor_scene_name``
-maps every SAVN name to ``FloorPlan<N>_physics`` for ``Controller.reset``.
-``load_scene`` also accepts either spelling of a SAVN scene and returns the
-scene under SAVN's name.
-
-The lattice
------------
-The Controller runs with ``gridSize=0.25``, ``rotateStepDegrees=45``,
-``snapToGrid=True`` and ``visibilityDistance`` 1.5 m (AI2-THOR's default,
-the distance within which ``visible`` can be True). The free grid points are
-``GetReachablePositions`` (its ``actionReturn``, positions rounded to 0.01 m as
-SAVN's keys are); the states are those points x 8 headings x horizons 0 and
-30. Edges are ``lattice.next_state``: rotations and looks at a point, and
-MoveAhead when the point it predicts is reachable. That is SAVN's rule
-(``ExhaustiveBFSController.enqueue_states``): it teleports to the guessed
-position and keeps the edge if the Teleport succeeds, without looking at the
-two axis neighbours, so a diagonal move may pass a blocked corner. One
-difference: SAVN could also reach a free point that ``GetReachablePositions``
-misses (it explores from the start state only through its own moves); here
-the lattice is the reachable set.
-
-Visibility is computed eagerly, when a scene is first loaded: the agent is
-teleported (``TeleportFull`` with position, rotation, horizon and
-``standing=True``; ``renderImage=False``, since ``visible`` needs no frame) to
-every state, and each ``metadata["objects"]`` entry with ``visible`` True adds
-that state to ``visible_objects[objectId]``. Eagerly because the env needs all
-of it before the first step: ``object_types()`` picks the episode's target and
-``states_seeing(target)``, the goal set of the shortest path and of success,
-covers every state; a lazy table would be filled completely at the first
-reset anyway. That is 16 simulator steps per grid point (a FloorPlan has
-about 100-300 points: thousands of steps, tens of seconds to minutes); a
-progress line is logged every tenth of the points, and ``cache_dir`` keeps
-the result on disk for later processes. A point where a teleport fails or
-lands elsewhere is dropped (SAVN's BFS would never have entered it), with a
-warning, and only the largest connected set of points is kept.
-
-Object types: ``object_type_map`` renames AI2-THOR 5 types to SAVN's target
-classes (default CoffeeMachine -> CoffeeMaker, DeskLamp and FloorLamp ->
-Lamp), and every objectId is rewritten to start with its (renamed)
-``objectType``, as ``lattice.object_type`` reads the part before the first
-"|". Objects visible from no state are left out, as in SAVN.
-
-Frames: ``observe(key)`` teleports to the state and returns ``event.frame``,
-RGB uint8 ``(frame_height, frame_width, 3)`` (300 x 300 by default: SAVN's
-images and AI2-THOR's default), resized with PIL only if the build returns
-another size; recent frames are kept (``frame_cache_size``). Visibility does
-not depend on the resolution, only on the field of view and aspect ratio.
-
-Config keys (all optional; ``make_backend`` ignores other keys, since the
-NavigationEnv passes its whole config; ``AI2ThorBackend(config)`` rejects them):
-
-- ``platform``: "CloudRendering" (default; headless Vulkan rendering, no X
-  server) or "Linux64" (needs an X display: ``x_display`` or ``$DISPLAY``).
-  ai2thor on Linux picks only Linux64 unless CloudRendering is passed.
-- ``x_display``: e.g. ":0", for Linux64; ``gpu_device``: the CUDA index
-  ai2thor renders on (None: its default).
-- ``local_executable_path``: an AI2-THOR executable, passed through to the
-  Controller (it then skips the build lookup and ``platform``).
-- ``commit_id``: pin the build of this commit (default: see "The build").
-- ``frame_width``, ``frame_height`` (300), ``field_of_view`` (90, AI2-THOR's
-  default), ``visibility_distance`` (1.5 m).
-- ``object_type_map``: see above; ``{}`` keeps AI2-THOR's types.
-- ``frame_cache_size``: frames kept in memory (512; 138 MB at 300 x 300).
-- ``cache_dir``: None, or a folder where built lattices are stored as JSON
-  and reused.
-- ``controller_factory``: the injection point for tests and custom setups:
-  a callable (or a "module:attribute" string naming one) called with the
-  Controller's keyword arguments instead of ``ai2thor.controller.Controller``;
-  ``platform`` is then passed as its name. With it no build is checked and
-  ai2thor is not imported.
+built from an ``ai2thor.controller.Controller`` (the optional extra
+``.[thor]``), or from ``controller_factory``'s; its config keys are
+``DEFAULT_CONFIG`` (described in docs/navigation.md, "AI2-THOR").
+``make_backend`` ignores other keys; ``AI2ThorBackend(config)`` rejects them.
 """
 
 from __future__ import annotations
@@ -103,6 +20,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation import task
@@ -239,7 +157,7 @@ def check_build(config: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The Controller's build arguments, from what is on disk; MissingBuildError if none is.
 
     Returns ``{"local_executable_path": path}`` or ``{"platform": name,
-    "commit_id": commit}`` (see ``ai2thor_build.find_build``). Never uses
+    "commit_id": commit}`` (see ``build.find_build``). Never uses
     the network; ValueError for a bad config or Linux64 without an X display.
     """
     return find_build(_resolve_config(config, strict=False))
@@ -330,8 +248,6 @@ class AI2ThorBackend:
         return [name for room in rooms for name in task.scene_names(split, room)]
 
     def observation_space(self):
-        import gymnasium as gym
-
         shape = (self.config["frame_height"], self.config["frame_width"], 3)
         return gym.spaces.Box(low=0, high=255, shape=shape, dtype=np.uint8)
 
@@ -529,7 +445,7 @@ class AI2ThorBackend:
             )
         frame = np.asarray(frame, dtype=np.uint8)
         if frame.shape != (height, width, 3):
-            from PIL import Image
+            from PIL import Image  # only for a build that renders another size
 
             frame = np.asarray(
                 Image.fromarray(frame[..., :3]).resize((width, height), Image.Resampling.BILINEAR)

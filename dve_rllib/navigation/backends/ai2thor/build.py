@@ -1,27 +1,14 @@
-"""Where AI2-THOR's Unity build is, found on disk only, and ai2thor imported on demand.
+"""AI2-THOR's Unity build, found on disk only; ai2thor imported on demand.
 
-AI2-THOR runs a Unity build that ai2thor downloads into
-``~/.ai2thor/releases/thor-<Platform>-<commit>/`` (with its
-``metadata.json``). ai2thor's ``Controller.find_build`` counts a build as
-present only if that directory exists; otherwise it asks the network and,
-offline, fails with a misleading "Invalid commit_id ... no build exists".
-So before a Controller is made, ``find_build`` (the backend's
-``check_build``) looks on disk only: either ``local_executable_path`` is an
-executable file (ai2thor then skips the lookup), or the releases directory
-holds a ``thor-<platform>-<commit>`` directory with a ``metadata.json``
-(the pinned ``commit_id`` if given;
-otherwise the installed ai2thor's own commit if present, else the newest
-such directory, whose commit is then passed to the Controller so that it
-does not look further). If neither is there, ``MissingBuildError`` says
-what is missing and the two ways to provide it.
-
-``import_ai2thor`` imports ai2thor (the optional extra ``pip install -e
-".[thor]"``) with an ImportError that says how to install it;
-``ai2thor_controller`` makes its Controller with ``platform`` given by name.
+``find_build`` looks for ``local_executable_path`` or a release directory
+with its ``metadata.json`` and raises ``MissingBuildError`` saying what is
+missing (ai2thor itself would ask the network); ``import_ai2thor`` says how
+to install ai2thor.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import warnings
 from collections.abc import Mapping
@@ -52,7 +39,7 @@ def releases_dir() -> Path:
 
 def _installed_commit_id() -> str | None:
     """The build commit the installed ai2thor package asks for, None if it is not installed."""
-    try:
+    try:  # ai2thor is optional (the .[thor] extra): imported where used, in this file
         from ai2thor import _builds
     except ImportError:
         return None
@@ -60,7 +47,6 @@ def _installed_commit_id() -> str | None:
 
 
 def ai2thor_installed() -> bool:
-    import importlib.util
 
     try:
         return importlib.util.find_spec("ai2thor") is not None

@@ -1,1 +1,1 @@
-"""TODO"""
+"""The "miniworld" backend: seeded MiniWorld scenes, rendered headless."""

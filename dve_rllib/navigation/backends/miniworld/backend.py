@@ -1,51 +1,9 @@
-"""MiniWorld scenes on SAVN's lattice: the embedded, headless 3D backend (``backend: "miniworld"``).
+"""The "miniworld" backend: seeded MiniWorld scenes on SAVN's lattice, rendered headless.
 
-``make_backend(config)`` returns a ``MiniWorldBackend`` whose scenes are
-``LatticeScene`` objects (see ``lattice.py``), so SAVN's task code runs on
-them unchanged. The pieces, one job each: ``miniworld_scenes`` (the seeded
-layouts, no OpenGL), ``miniworld_world`` (EGL and the MiniWorld world that
-renders them), ``miniworld_lattice`` (free points, moves and visibility
-read from the world), this module (the backend: scenes built, cached and
-rendered on demand) and ``miniworld_export`` (scenes written in SAVN's
-offline format; ``rllib navigation export-miniworld`` from a shell).
-MiniWorld is imported only when the first scene is built, so importing
-``dve_rllib.procgen`` (or this module) loads no OpenGL; without EGL,
-``check_egl`` raises a RuntimeError naming the Debian packages to install.
-
-Scenes
-------
-Names are ``"miniworld_<room_type>_<id>"``: room types SAVN's kitchen,
-living_room, bedroom and bathroom; ids 1-30 per room type, split as SAVN
-splits its FloorPlans (1-20 train, odd 21-29 val, even 22-30 test). The
-name seeds the layout (``miniworld_scenes.generate_scene_spec``): one room
-of 2.75-3.5 m per side, or two joined by a 1 m opening, with MiniWorld
-textures and 3-5 objects of the room type's classes.
-
-Each object plays one of SAVN's 16 classes (the table of MiniWorld objects
-and classes is in ``miniworld_scenes``).
-
-The lattice and visibility (see ``miniworld_lattice``): states are SAVN's,
-x, z on the 0.25 m grid, 8 headings, horizons 0 and 30, over the largest
-connected set of points where the agent's circle (``agent_radius``) touches
-no wall and no object; an object is visible from a state when MiniWorld's
-occlusion query finds it within ``visible_distance`` of the agent. A layout
-with fewer than 12 free points or fewer than two visible classes is
-re-rolled (the next attempt seed of ``generate_scene_spec``).
-
-Frames are RGB uint8 ``(frame_height, frame_width, 3)``, 64 x 64 by
-default, with a vertical field of view of 75 degrees and the camera
-1.2 m above the floor (so a 0.3 m object on the floor is in view at
-horizon 0 from about 1.2 m away and nearer only after LookDown).
-
-Config keys of ``make_backend`` (all optional): ``frame_width`` (64),
-``frame_height`` (64), ``camera_height`` (1.2 m), ``field_of_view`` (75,
-vertical degrees), ``agent_radius`` (0.4 m), ``visible_distance`` (1.5 m),
-``frame_cache_size`` (frames kept in memory per backend, 4096),
-``cache_dir`` (None: built lattices are kept in memory only; a folder:
-also stored there as JSON and reused by later processes). ``make_backend``
-ignores other keys (the NavigationEnv passes its whole config);
-``MiniWorldBackend(config)`` rejects them. ``glove_path()`` is the
-packaged ``data/savn_glove300.json``.
+``make_backend(config)`` returns a ``MiniWorldBackend``; its config keys are
+``DEFAULT_CONFIG`` (described in docs/navigation.md, "MiniWorld").
+``make_backend`` ignores other keys (the env passes its whole config);
+``MiniWorldBackend(config)`` rejects them.
 """
 
 from __future__ import annotations
@@ -57,6 +15,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation.backends.miniworld.lattice import build_lattice
@@ -183,8 +142,6 @@ class MiniWorldBackend:
         return classes_of_room_type(room_type)
 
     def observation_space(self):
-        import gymnasium as gym
-
         shape = (self.config["frame_height"], self.config["frame_width"], 3)
         return gym.spaces.Box(low=0, high=255, shape=shape, dtype=np.uint8)
 

@@ -1,10 +1,8 @@
 """MiniWorld scenes written in SAVN's offline format, for the "savn_offline" backend.
 
-``export_savn_offline(config, scenes, out_dir)`` renders every state of each
-scene once and writes the scene folder SAVN's readers expect
-(``savn_format``); ``rllib navigation export-miniworld --out DIR --scenes ...``
-does the same from a shell. ``random_projection_features`` stands in for
-SAVN's ResNet-18 feature map.
+``export_savn_offline(config, scenes, out_dir)`` (``rllib navigation
+export-miniworld``) renders every state once and writes SAVN's scene
+folders; ``random_projection_features`` stands in for ResNet-18.
 """
 
 from __future__ import annotations
@@ -16,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from dve_rllib.navigation import task
 from dve_rllib.navigation.backends.miniworld.backend import MiniWorldBackend, make_backend
 from dve_rllib.navigation.backends.miniworld.scenes import parse_scene_name, scene_names
 from dve_rllib.navigation.backends.offline import savn_format
@@ -53,7 +52,7 @@ def random_projection_features(frame: np.ndarray, seed: int = 0) -> np.ndarray:
     matrix (seeded by ``seed``) and rectified, so like ResNet's map it is
     non-negative, spatial and a function of the frame alone.
     """
-    from PIL import Image
+    from PIL import Image  # PIL and h5py: imported where used, only when exporting
 
     frame = np.asarray(frame)
     if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
@@ -71,8 +70,6 @@ def random_projection_features(frame: np.ndarray, seed: int = 0) -> np.ndarray:
 
 def _savn_name(name: str) -> str:
     """SAVN's scene name of a MiniWorld scene: the same room type and scene number."""
-    from dve_rllib.navigation import task
-
     room_type, scene_id = parse_scene_name(name)
     return task.scene_name(room_type, scene_id)
 

@@ -1,22 +1,8 @@
-"""SAVN's lattice and object visibility of a MiniWorld scene, extracted from its world.
+"""SAVN's lattice and object visibility of a MiniWorld scene, read from its world.
 
-States are SAVN's (``lattice.AgentState``): x, z on the 0.25 m grid, 8
-headings, horizons 0 and 30. A grid point is free when it lies inside a
-room and the agent's circle (``agent_radius``, MiniWorld's ``bot_radius``
-0.4 m) touches no wall and no object (MiniWorld's ``intersect``). Edges are
-exactly ``lattice.next_state``: rotations and looks within a free point,
-MoveAhead between free points when the swept circle (checked at 5 points
-along the move) stays clear, so a diagonal cannot cut a wall corner. Only
-the largest connected set of free points is kept, so every start state
-reaches every object.
-
-Visibility and success: an object is visible from a state when the
-occlusion query of the world (``miniworld_world``, MiniWorld's
-``get_visible_ents`` on the object's own bounding box) finds it and its
-centre is within ``visible_distance`` (1.5 m, SAVN's) of the agent in the
-floor plane. ``visible_objects`` maps SAVN-style objectIds
-``"Class|+x|+y|+z"`` to the states that see them; objects seen from no
-state are left out, as in SAVN.
+``build_lattice(spec, config)``: the free grid points, the moves between
+them and the states each object is visible from (rules in
+docs/navigation.md, "MiniWorld").
 """
 
 from __future__ import annotations

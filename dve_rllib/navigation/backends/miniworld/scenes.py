@@ -1,42 +1,8 @@
 """Seeded MiniWorld scene layouts for SAVN's object-goal navigation (no OpenGL here).
 
-A scene is fixed by its name, ``"miniworld_<room_type>_<id>"`` with a room
-type of SAVN's four and an id 1-30; the name seeds everything the scene
-holds: one or two rectangular rooms on the 0.25 m lattice, their wall,
-floor and ceiling textures (from MiniWorld's shipped textures) and the
-objects, each one of MiniWorld's shipped meshes (or its coloured ``Box``)
-playing one of SAVN's 16 target classes (``OBJECT_KINDS``; the GloVe
-vectors in ``data/savn_glove300.json`` are keyed by these names):
-
-============================  ===========  ======  =====================
-MiniWorld object              SAVN class   height  room types
-============================  ===========  ======  =====================
-``Box`` entity (colour cube)  Box          0.4 m   kitchen, living_room
-mesh ``ball_<colour>``        Bowl         0.3 m   kitchen, living_room
-mesh ``barrel``               GarbageCan   0.6 m   kitchen, living_room
-mesh ``medkit``               Microwave    0.35 m  kitchen
-mesh ``doom_door``            Fridge       1.2 m   kitchen
-mesh ``building``             Toaster      0.3 m   kitchen
-mesh ``office_desk``          Television   0.75 m  living_room
-mesh ``keycard``              Laptop       0.3 m   living_room
-mesh ``duckie``               Pillow       0.35 m  living_room
-mesh ``tree``                 HousePlant   0.8 m   bedroom
-mesh ``cone``                 Lamp         0.5 m   bedroom
-mesh ``key_<colour>``         AlarmClock   0.35 m  bedroom
-mesh ``barrier``              Book         0.2 m   bedroom
-mesh ``office_chair``         Sink         0.8 m   bathroom
-mesh ``potion``               SoapBottle   0.3 m   bathroom
-mesh ``tree_pine``            ToiletPaper  0.5 m   bathroom
-============================  ===========  ======  =====================
-
-The room types' classes are SAVN's targets of that room type (CoffeeMaker
-and LightSwitch have no GloVe vector in the shipped file and no object).
-
-This module only describes scenes (``SceneSpec``); the renderer is in
-``miniworld_world``, which imports MiniWorld, the lattice in
-``miniworld_lattice`` and the backend in ``miniworld_backend``. Keeping the
-layout free of OpenGL lets scene names, splits and specs be checked
-without a GL context.
+A scene name ``"miniworld_<room_type>_<id>"`` seeds its ``SceneSpec``:
+rooms, textures and objects, each a MiniWorld mesh playing one of SAVN's
+classes (``OBJECT_KINDS``; the table is in docs/navigation.md).
 """
 
 from __future__ import annotations

@@ -1,37 +1,9 @@
 """MiniWorld, headless: EGL set-up and the world that renders a scene on SAVN's lattice.
 
-MiniWorld renders through OpenGL; here that is EGL with Mesa (llvmpipe on a
-machine without a GPU), which needs ``pyglet.options["headless"] = True``
-before MiniWorld is imported. ``import_miniworld`` sets it, and nothing
-imports MiniWorld before the first scene is built, so importing
-``dve_rllib.procgen`` (or any navigation module) loads no OpenGL.
-
-EGL comes from the Debian packages ``libegl1`` (the GLVND dispatcher,
-libEGL.so.1), ``libegl-mesa0`` (Mesa's EGL vendor library) and
-``libgl1-mesa-dri`` (the llvmpipe/DRI drivers); ``libglu1-mesa`` provides
-the GLU that MiniWorld's camera uses. Without them ``check_egl`` raises a
-RuntimeError naming these packages.
-
-The world (``world(config)``, one per process) builds a ``SceneSpec``
-(``miniworld_scenes``) as MiniWorld rooms and entities and places the agent
-directly on the lattice (not through MiniWorld's move code): heading r
-(SAVN: 0 looks along +z, 90 along +x) is MiniWorld's
-``agent.dir = radians(r - 90)``; MiniWorld's camera has a pitch
-(``Agent.cam_pitch``, positive up), so horizon h (SAVN: positive looks
-down) renders with ``cam_pitch = -h``.
-
-Its ``get_visible_ents`` is MiniWorld's occlusion query overridden in one
-respect each: the box queried is the object's own bounding box (half width
-radius / sqrt 2, its height) instead of a fixed 0.2 m cube at its base,
-which a camera 1.2 m up misses for tall objects; only walls occlude
-(objects do not hide each other, so the test does not depend on the order
-of the entities); every query id is freed (MiniWorld frees one per call);
-and it renders into its own 96-pixel-high buffer so visibility does not
-depend on the frame size.
-
-MiniWorld's ``Texture.load`` is replaced by an equivalent that decodes with
-PIL: pyglet's pure-Python pixel conversion takes seconds per texture; the
-texels uploaded are the same (RGB; MiniWorld stores textures as GL_RGB).
+``world(config)`` (one per process) builds a ``SceneSpec`` as MiniWorld
+rooms and entities, places the agent on a lattice state, renders frames and
+answers the visibility query; ``check_egl`` names the Debian packages EGL
+needs. MiniWorld and pyglet are imported on the first scene built.
 """
 
 from __future__ import annotations
@@ -67,6 +39,7 @@ def check_egl(library: str = "libEGL.so.1") -> None:
 
 def import_miniworld():
     """Import MiniWorld headless (EGL); idempotent."""
+    # MiniWorld and pyglet are imported in functions: only once headless is set, on first use.
     import pyglet
 
     if not pyglet.options.get("headless") and "pyglet.window" in sys.modules:

@@ -1,1 +1,1 @@
-"""TODO"""
+"""The "savn_offline" backend: SAVN's published offline data, read and written."""

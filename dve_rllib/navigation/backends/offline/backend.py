@@ -1,9 +1,7 @@
 """The "savn_offline" backend: SAVN's scenes and episodes, read from its offline data.
 
-The files and their readers are ``savn_format``; this module only serves
-them to the NavigationEnv (the backend protocol is in ``env.py``): scenes
-loaded once and cached, the observation space of the chosen file, SAVN's
-GloVe file next to the scenes, SAVN's fixed val/test episodes if asked.
+``make_backend(config)`` returns a ``SavnOfflineBackend`` over the files
+that ``savn_format`` reads; its config keys are ``DEFAULT_CONFIG``.
 """
 
 from __future__ import annotations
@@ -12,6 +10,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation import task
@@ -86,8 +85,6 @@ class SavnOfflineBackend:
         return scene
 
     def observation_space(self):
-        import gymnasium as gym
-
         if self.kind == "features":
             return gym.spaces.Box(-np.inf, np.inf, FEATURE_SHAPE, np.float32)
         shape = self._frame_shape()

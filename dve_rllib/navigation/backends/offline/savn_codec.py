@@ -1,18 +1,8 @@
-"""SAVN's episode pickles without SAVN or torch: safe loading, tensor decoding, and writing.
+"""SAVN's episode pickles without SAVN or torch: safe loading, tensor decoding and writing.
 
-SAVN's evaluation episodes (``test_val_split/<room>_<split>.pkl``, see
-``savn_format``) pickle an instance of SAVN's
-``datasets.offline_controller_with_small_rotation.ThorAgentState`` and a torch
-tensor (through ``torch._utils._rebuild_tensor_v2`` and
-``torch.storage._load_from_bytes``). :class:`SafeUnpickler` maps exactly
-these names to local stand-ins and refuses every other class, so the files
-load without SAVN installed and cannot run code; the tensor's bytes are only
-decoded (by a reader of torch's legacy storage format here, torch is not
-needed) when asked for (:meth:`PickledTensor.numpy`).
-
-Writing goes the other way: :func:`dump` pickles episode dicts whose states
-and tensors (:func:`savn_state`, :func:`pickled_tensor`) carry SAVN's and
-torch's class paths, as SAVN's own files do, again without either installed.
+``SafeUnpickler`` maps SAVN's ``ThorAgentState`` and torch's tensor rebuild
+functions to local stand-ins and refuses every other class; ``dump`` writes
+files with SAVN's and torch's class paths.
 """
 
 from __future__ import annotations

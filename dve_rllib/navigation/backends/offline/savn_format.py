@@ -1,38 +1,9 @@
-"""SAVN's offline scene data and episode files: the format, read and written.
+"""SAVN's offline scene data and episode files, read and written.
 
-The format (allenai/savn, ``datasets/offline_controller_with_small_rotation.py``),
-one folder per scene, ``<data_dir>/<scene>/`` (data_dir is SAVN's
-``data/thor_offline_data``):
-
-- ``graph.json``: networkx ``node_link_data`` of a DiGraph over state keys
-  ("x|z|rotation|horizon"), an edge wherever one movement action leads;
-  SAVN's files name the edge list "links".
-- ``grid.json``: the reachable positions, a list of {"x", "y", "z"}.
-- ``visible_object_map.json``: {objectId: [state keys it is visible from]}.
-- ``resnet18_featuremap.hdf5``: one dataset per state key, ResNet-18 features
-  of shape (1, 512, 7, 7); or ``images.hdf5`` (SAVN's data with images): one
-  RGB frame (H, W, 3) uint8 per state key.
-
-The GloVe targets are SAVN's ``data/thor_glove/glove_map300d.hdf5`` (one
-dataset of shape (300,) per object type) or a JSON file {type: [300 floats]}.
-
-SAVN's evaluation episodes, ``test_val_split/<room>_{val,test}.pkl``, are a
-pickled list of dicts, one per episode::
-
-    {"scene": "FloorPlan23_physics", "goal_object_type": "Box",
-     "task_data": ["Box|-03.17|+00.50|-01.28"],        # the goal objectIds
-     "state": ThorAgentState(x, y, z, rotation, horizon=0),  # the start
-     "glove_embedding": torch.FloatTensor(300)}
-
-(no shortest path length: SAVN computes it at evaluation). The state is an
-instance of SAVN's ``datasets.offline_controller_with_small_rotation.ThorAgentState``
-and the embedding a torch tensor; ``savn_codec`` loads them safely, without
-SAVN or torch, and writes them back; the tensor is decoded only when
-``SavnEpisode.glove_embedding`` is read. The "savn_offline" backend that
-serves this data to the NavigationEnv is ``savn_backend``.
-
-h5py and networkx are imported when first needed, so importing this module
-costs neither.
+One folder per scene under ``data_dir`` (``graph.json``,
+``visible_object_map.json``, ``grid.json``, the HDF5 features or images),
+the GloVe file, and the pickled val/test episodes (through ``savn_codec``);
+the format is in docs/navigation.md.
 """
 
 from __future__ import annotations
@@ -57,6 +28,7 @@ from dve_rllib.navigation.lattice import (
     parse_key,
 )
 
+# h5py and networkx are imported where used: importing this module costs neither.
 GRAPH_FILE = "graph.json"
 GRID_FILE = "grid.json"
 VISIBLE_OBJECT_MAP_FILE = "visible_object_map.json"
