@@ -52,6 +52,7 @@ _STREAM_KEYS = (
 
 def make_backend(name: str, config: Mapping[str, Any]):
     """Build backend ``name`` from its module's ``make_backend(config)``."""
+    # Imported by name when first used: MiniWorld, AI2-THOR and h5py cost nothing until then.
     module_name = BACKEND_MODULES.get(name) if isinstance(name, str) else None
     if module_name is None:
         raise ValueError(f"backend {name!r}: allowed are {', '.join(BACKEND_MODULES)}")
@@ -127,7 +128,7 @@ def _runner_slot(worker_index: int, num_workers: int) -> tuple[int, int]:
 
 
 class NavigationEnv(gym.Env):
-    """SAVN's object-goal navigation (see the module docstring for the config)."""
+    """SAVN's object-goal navigation; the config is checked by ``NavigationConfig``."""
 
     metadata = {"render_modes": []}
 
@@ -344,7 +345,7 @@ class NavigationEnv(gym.Env):
         return shard + self._episode_count * shards
 
     def eval_episode(self, index: int) -> _Episode:
-        """Evaluation episode ``index`` of the split's fixed sequence (see the module docstring)."""
+        """Evaluation episode ``index`` of the split's fixed sequence (see docs/navigation.md)."""
         room = self.room_types[index % len(self.room_types)]
         position = index // len(self.room_types)
         if self._fixed is not None:

@@ -495,7 +495,7 @@ class AI2ThorBackend:
 
 
 def make_backend(config: Mapping[str, Any] | None = None) -> AI2ThorBackend:
-    """The live AI2-THOR backend; its config keys are listed in the module docstring.
+    """The live AI2-THOR backend; its config keys are ``DEFAULT_CONFIG``.
 
     Other keys are ignored (the NavigationEnv passes its whole config);
     ``AI2ThorBackend(config)`` rejects them.

@@ -223,7 +223,7 @@ class MiniWorldBackend:
 
 
 def make_backend(config: Mapping[str, Any] | None = None) -> MiniWorldBackend:
-    """The MiniWorld backend; its config keys are listed in the module docstring.
+    """The MiniWorld backend; its config keys are ``DEFAULT_CONFIG``.
 
     Other keys are ignored (the NavigationEnv passes its whole config);
     ``MiniWorldBackend(config)`` rejects them.

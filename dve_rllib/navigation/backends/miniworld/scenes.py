@@ -57,7 +57,7 @@ class ObjectKind:
     room_types: tuple[str, ...]
 
 
-# The mesh -> class mapping (the table in the module docstring).
+# The mesh -> class mapping (tabled in docs/navigation.md).
 OBJECT_KINDS: dict[str, ObjectKind] = {
     kind.savn_class: kind
     for kind in (

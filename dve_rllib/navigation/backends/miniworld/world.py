@@ -189,7 +189,7 @@ def _make_world_class():
         def get_visible_ents(self):
             """MiniWorld's occlusion-query visibility, on each entity's own bounding box.
 
-            See the module docstring for the differences from MiniWorld's.
+            docs/navigation.md ("MiniWorld") lists the differences from MiniWorld's.
             """
             entities = [e for e in self.entities if e is not self.agent]
             if not entities:
