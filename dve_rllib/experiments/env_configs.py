@@ -81,7 +81,11 @@ def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
     evaluation env_config may name only what differs, e.g. the split) are
     checked. Envs other than the project's are left to themselves.
     """
-    checks = {"procgen": _procgen, "dve_testbed": _testbed, "navigation": _navigation}
+    checks = {
+        "procgen": check_procgen_config,
+        "dve_testbed": resolve_testbed_config,
+        "navigation": _navigation,
+    }
     if env not in checks:
         return
     configs = [("env_config", config.get("env_config"))]
@@ -100,14 +104,6 @@ def check_env_config(env: str, config: Mapping[str, Any], where: str) -> None:
         except (ValueError, TypeError, FileNotFoundError) as err:
             text = " ".join(str(err).split())
             raise ExperimentError(f"{where}: config key {key!r} of env {env!r}: {text}") from None
-
-
-def _procgen(env_config: Mapping[str, Any]) -> None:
-    check_procgen_config(env_config)
-
-
-def _testbed(env_config: Mapping[str, Any]) -> None:
-    resolve_testbed_config(env_config)
 
 
 def _navigation(env_config: Mapping[str, Any]) -> None:
