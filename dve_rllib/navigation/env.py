@@ -1,92 +1,12 @@
-"""SAVN's visual navigation task as a gymnasium env, over any scene backend.
+"""SAVN's object-goal navigation as a gymnasium env, over any scene backend.
 
-``NavigationEnv(config)``: find an instance of a target object type and call
-Done while it is visible (Wortsman et al., "Learning to Learn How to Learn",
-CVPR 2019; the task of the DVE paper's navigation experiments). The rules
-are SAVN's (see ``task.py`` and ``lattice.py``): 6 actions in
-``lattice.ACTIONS`` order; a blocked move leaves the state unchanged; Done
-always ends the episode (SAVN's default ``strict_done``) and succeeds iff a
-target instance is visible; reward -0.01 per step and +5 for a successful
-Done; at most 30 steps in training, 100 in evaluation (200 in living rooms).
-
-Config keys (a dict or RLlib's EnvContext), defaults in ``DEFAULT_CONFIG``:
-
-- ``backend``: "miniworld" (default: the embedded simulator, runs
-  anywhere), "savn_offline" (SAVN's offline data, ``savn_backend.py``) or
-  "ai2thor" (the live simulator; each module's ``make_backend(config)``); the
-  whole config goes to the backend, which reads its own keys (savn_offline:
-  ``data_dir``, ``images_file_name``, ``episodes_dir``, ``feature_cache_size``).
-- ``split``: train, val or test; ``room_types``: a subset of
-  ``task.ROOM_TYPES``; ``scenes``: an explicit list (overrides the split's
-  scenes; their room types must be among ``room_types``).
-- ``targets``: restrict the target classes; ``glove_path``: a GloVe file
-  (SAVN's HDF5 or JSON); by default the backend's (SAVN's
-  data/thor_glove/glove_map300d.hdf5 next to data_dir) or the 16 vectors
-  shipped with the package, and the default targets are the room type's
-  that have a vector there (the shipped file lacks CoffeeMaker and
-  LightSwitch, as SAVN's evaluation episodes do).
-- ``max_episode_steps``: an int for every episode, or None for SAVN's
-  per-split and per-room limit.
-- ``target_sampling``: how a drawn episode (training, and val/test without
-  ``episodes_dir``) picks its target class among those present in the scene:
-  "instances" (default, SAVN's ``BasicEpisode``: one entry per object
-  instance of ``visible_object_map.json``, so a class with k instances is k
-  times as likely as a class with one) or "classes" (uniform over classes).
-- ``target_embedding``: the "target" vector of SAVN's fixed val/test
-  episodes (``episodes_dir``): "episode_file" (default, SAVN's
-  ``TestValEpisode``: the episode pickle's own ``glove_embedding``) or
-  "glove_file" (the vector of ``glove_path``, as drawn episodes use).
-- ``scene_sampling`` (training only): "savn", each env cycles through the
-  room types in its own seeded order and draws a random scene of the type
-  each episode (SAVN's A3C workers, which all see every training scene);
-  "partition", each env runner gets a disjoint slice of the training
-  scenes (interleaved by room type, so each slice mixes them; cut as
-  AllenAct's ``_partition_inds``; repeated only when there are more runners
-  than scenes) and draws its scenes uniformly from it.
-- ``seed``: the base seed. Every env draws from its own stream,
-  SeedSequence([seed, worker_index, vector_index]).
-- ``vector_index``: which sub-env of its runner this env is. RLlib 2.60
-  builds the sub-envs of a runner with ``gym.make_vec``, which hands every
-  one the same EnvContext (vector_index 0), so the registered creator
-  :func:`make_navigation_env` numbers them itself with a per-process
-  counter per worker index; set this key to override (needed with
-  asynchronous vectorization, where each sub-env has its own process).
-- ``num_envs_per_env_runner``: the sub-envs per runner, used only to split
-  the evaluation episodes among them (default 1: sub-envs of one runner
-  then repeat each other's episodes).
-
-Evaluation (val and test): the episodes are a fixed, ordered sequence, the
-same whatever the runners: episode i is of room type i mod R and of that
-room type's (i div R)-th scene in order (cycling); its start and target are
-drawn from SeedSequence([seed, split, i]) ("in order" over all scenes of the
-split), or, with ``episodes_dir``, it is that room type's (i div R)-th
-episode of SAVN's pickled file. Env runner r of n (sub-env v of V) plays
-episodes j, j + nV, j + 2nV, ... with j = rV + v, so the runners share the
-sequence out without overlap; reset(seed=...) starts the env's share again.
-
-``reset(options={"scene": name, "target": type, "start": key})`` plays that
-episode instead (start optional: drawn at random); for tests and for replaying
-given episodes.
-
-Observation, a Dict: "visual" (the backend's space: SAVN's ResNet features
-float32 (512, 7, 7), or RGB frames uint8 (H, W, 3)), "target" (GloVe, float32
-(300,)) and "previous_action" (float32 one-hot (7,): the 6 actions, and
-"none" at the start of an episode). The model keeps its own action
-distribution, as SAVN's does.
-
-info on every step: scene, room_type, target, success (a successful Done),
-last_action_success, shortest_path_length (L: nodes from the start to the
-nearest state that sees a target, None if unreachable), episode_step; at
-the episode's end also spl, path_length (P: actions, Done included) and
-total_reward (see ``metrics.py``).
-
-A backend is any object with ``scene_names(split, room_type) -> list[str]``,
-``load_scene(name) -> LatticeScene`` (cached by the backend) and
-``observation_space() -> gym.Space``; optionally ``glove_path()`` (its
-default GloVe file or None), ``fixed_episodes(split, room_type)`` (a list
-of ``savn_format.SavnEpisode`` or None) and ``close()``. Backends are shared
-by the envs of one process that have the same config (one copy of each
-scene per runner).
+``NavigationEnv(env_config)``: find an instance of a target object class and
+call Done while it is visible (Wortsman et al., CVPR 2019; the task of the
+DVE paper's navigation experiments). The config is checked by
+``config.NavigationConfig``; the task's rules are ``task.py`` and
+``lattice.py``. ``make_navigation_env`` is RLlib's env creator
+("navigation"). The keys, the evaluation order and the backend protocol are
+in docs/navigation.md.
 """
 
 from __future__ import annotations
@@ -105,6 +25,8 @@ import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation import metrics, task
+from dve_rllib.navigation.backends.offline.savn_format import load_glove
+from dve_rllib.navigation.config import BACKEND_MODULES, NavigationConfig
 from dve_rllib.navigation.lattice import (
     ACTIONS,
     DONE,
@@ -112,41 +34,10 @@ from dve_rllib.navigation.lattice import (
     object_type,
     shortest_path_length,
 )
-from dve_rllib.options import resolve_options
 
 NUM_ACTIONS = len(ACTIONS)
 NO_ACTION = NUM_ACTIONS  # "previous_action" index at the start of an episode
-SCENE_SAMPLING = ("savn", "partition")
-# SAVN's choices first: they are the defaults (see the module docstring).
-TARGET_SAMPLING = ("instances", "classes")
-TARGET_EMBEDDINGS = ("episode_file", "glove_file")
 
-# Backend name -> the module whose make_backend(config) builds it (imported lazily:
-# MiniWorld, AI2-THOR and h5py cost nothing until used).
-BACKEND_MODULES: dict[str, str] = {
-    "savn_offline": "dve_rllib.navigation.backends.offline.backend",
-    "miniworld": "dve_rllib.navigation.backends.miniworld.backend",
-    "ai2thor": "dve_rllib.navigation.backends.ai2thor.backend",
-}
-
-DEFAULT_CONFIG: Mapping[str, Any] = {
-    # MiniWorld runs on any machine with the package installed; SAVN's data and
-    # AI2-THOR's Unity build have to be fetched first.
-    "backend": "miniworld",
-    "data_dir": "data/thor_offline_data",
-    "split": "train",
-    "room_types": task.ROOM_TYPES,
-    "scenes": None,
-    "targets": None,
-    "glove_path": None,
-    "max_episode_steps": None,
-    "scene_sampling": "savn",
-    "target_sampling": "instances",
-    "target_embedding": "episode_file",
-    "seed": 0,
-    "vector_index": None,
-    "num_envs_per_env_runner": 1,
-}
 # Keys that tell envs apart but not their backends (see _shared_backend).
 _STREAM_KEYS = (
     "seed",
@@ -159,15 +50,9 @@ _STREAM_KEYS = (
 )
 
 
-def check_choice(key: str, value: Any, allowed: Sequence[str]) -> str:
-    """``value`` if it is one of ``allowed``; ValueError naming the key otherwise."""
-    if not isinstance(value, str) or value not in allowed:
-        raise ValueError(f"{key} {value!r}: allowed are {', '.join(allowed)}")
-    return value
-
-
 def make_backend(name: str, config: Mapping[str, Any]):
     """Build backend ``name`` from its module's ``make_backend(config)``."""
+    # Imported by name when first used: MiniWorld, AI2-THOR and h5py cost nothing until then.
     module_name = BACKEND_MODULES.get(name) if isinstance(name, str) else None
     if module_name is None:
         raise ValueError(f"backend {name!r}: allowed are {', '.join(BACKEND_MODULES)}")
@@ -243,7 +128,7 @@ def _runner_slot(worker_index: int, num_workers: int) -> tuple[int, int]:
 
 
 class NavigationEnv(gym.Env):
-    """SAVN's object-goal navigation (see the module docstring for the config)."""
+    """SAVN's object-goal navigation; the config is checked by ``NavigationConfig``."""
 
     metadata = {"render_modes": []}
 
@@ -251,46 +136,29 @@ class NavigationEnv(gym.Env):
         config = {} if config is None else config
         self.worker_index = int(getattr(config, "worker_index", 0) or 0)
         self.num_workers = int(getattr(config, "num_workers", 0) or 0)
-        # The backend's keys pass through: the whole config goes to it.
-        merged = resolve_options(config, DEFAULT_CONFIG, unknown="keep")
-        if merged["vector_index"] is not None:
-            vector_index = merged["vector_index"]
+        checked = NavigationConfig.from_env_config(config)
+        checked.check_paths()
+        if checked.vector_index is not None:
+            vector_index = checked.vector_index
         elif vector_index is None:
             vector_index = getattr(config, "vector_index", 0) or 0
         self.vector_index = int(vector_index)
-        self.config = merged
+        self.navigation_config = checked
+        # The backend's keys pass through: the whole config goes to it.
+        merged = self.config = dict(checked.options)
 
-        self.split = task.check_split(merged["split"])
-        self.scene_sampling = merged["scene_sampling"]
-        if self.scene_sampling not in SCENE_SAMPLING:
-            raise ValueError(
-                f"scene_sampling {self.scene_sampling!r}: allowed are {', '.join(SCENE_SAMPLING)}"
-            )
-        max_steps = merged["max_episode_steps"]
-        if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
-            raise ValueError(f"max_episode_steps {max_steps!r}: expected a positive int or None")
-        self.max_episode_steps = max_steps
-        self.target_sampling = check_choice(
-            "target_sampling", merged["target_sampling"], TARGET_SAMPLING
-        )
-        self.target_embedding = check_choice(
-            "target_embedding", merged["target_embedding"], TARGET_EMBEDDINGS
-        )
-        self.num_envs_per_env_runner = int(merged["num_envs_per_env_runner"])
-        if self.num_envs_per_env_runner < 1:
-            raise ValueError(
-                f"num_envs_per_env_runner {merged['num_envs_per_env_runner']!r}: expected >= 1"
-            )
-        self.seed_value = int(merged["seed"])
+        self.split = checked.split
+        self.scene_sampling = checked.scene_sampling
+        self.max_episode_steps = checked.max_episode_steps
+        self.target_sampling = checked.target_sampling
+        self.target_embedding = checked.target_embedding
+        self.num_envs_per_env_runner = checked.num_envs_per_env_runner
+        self.seed_value = checked.seed
+        self.backend = _shared_backend(checked.backend, merged)
 
-        backend_name = merged["backend"]
-        if backend_name not in BACKEND_MODULES:
-            raise ValueError(f"backend {backend_name!r}: allowed are {', '.join(BACKEND_MODULES)}")
-        self.backend = _shared_backend(backend_name, merged)
-
-        self.room_types, self.scenes_by_room = self._resolve_scenes(merged)
-        self.glove_path, self.glove = self._resolve_glove(merged)
-        self.targets_by_room = self._resolve_targets(merged)
+        self.room_types, self.scenes_by_room = self._resolve_scenes(checked)
+        self.glove_path, self.glove = self._resolve_glove(checked)
+        self.targets_by_room = self._resolve_targets(checked)
 
         self.observation_space = gym.spaces.Dict(
             {
@@ -326,19 +194,13 @@ class NavigationEnv(gym.Env):
 
     # ------------------------------------------------------------------ config
 
-    def _resolve_scenes(self, config) -> tuple[tuple[str, ...], dict[str, list[str]]]:
-        room_types = config["room_types"]
-        if isinstance(room_types, str):
-            room_types = [room_types]
-        room_types = tuple(dict.fromkeys(task.check_room_type(r) for r in room_types))
-        if not room_types:
-            raise ValueError("room_types: expected at least one of " + ", ".join(task.ROOM_TYPES))
-        scenes = config["scenes"]
+    def _resolve_scenes(
+        self, config: NavigationConfig
+    ) -> tuple[tuple[str, ...], dict[str, list[str]]]:
+        room_types, scenes = config.room_types, config.scenes
         if scenes is None:
             by_room = {r: list(self.backend.scene_names(self.split, r)) for r in room_types}
             return room_types, by_room
-        if isinstance(scenes, str):
-            scenes = [scenes]
         known = {
             name: room
             for split in task.SPLITS
@@ -350,7 +212,7 @@ class NavigationEnv(gym.Env):
             if name not in known:
                 examples = ", ".join(self.backend.scene_names("train", "kitchen")[:2])
                 raise ValueError(
-                    f"scene {name!r}: not a scene of backend {config['backend']!r} "
+                    f"scene {name!r}: not a scene of backend {config.backend!r} "
                     f"(e.g. {examples}; see task.scene_names)"
                 )
             room = known[name]
@@ -363,10 +225,8 @@ class NavigationEnv(gym.Env):
                 by_room[room].append(name)
         return tuple(r for r in room_types if r in by_room), by_room
 
-    def _resolve_glove(self, config) -> tuple[Path, dict[str, np.ndarray]]:
-        from dve_rllib.navigation.backends.offline.format import load_glove
-
-        path = config["glove_path"]
+    def _resolve_glove(self, config: NavigationConfig) -> tuple[Path, dict[str, np.ndarray]]:
+        path = config.glove_path
         if path is None:
             backend_path = getattr(self.backend, "glove_path", None)
             path = backend_path() if backend_path is not None else None
@@ -375,13 +235,10 @@ class NavigationEnv(gym.Env):
         path = Path(path).expanduser()
         return path, load_glove(path)
 
-    def _resolve_targets(self, config) -> dict[str, tuple[str, ...]]:
-        requested = config["targets"]
-        if isinstance(requested, str):
-            requested = [requested]
+    def _resolve_targets(self, config: NavigationConfig) -> dict[str, tuple[str, ...]]:
+        requested = None if config.targets is None else list(config.targets)
         if requested is not None:
             for target in requested:
-                task.check_target(target)
                 if target not in self.glove:
                     raise ValueError(
                         f"target class {target!r} has no GloVe vector in {str(self.glove_path)!r}; "
@@ -488,7 +345,7 @@ class NavigationEnv(gym.Env):
         return shard + self._episode_count * shards
 
     def eval_episode(self, index: int) -> _Episode:
-        """Evaluation episode ``index`` of the split's fixed sequence (see the module docstring)."""
+        """Evaluation episode ``index`` of the split's fixed sequence (see docs/navigation.md)."""
         room = self.room_types[index % len(self.room_types)]
         position = index // len(self.room_types)
         if self._fixed is not None:

@@ -1,14 +1,9 @@
-"""SAVN's navigation lattice: agent states, their keys, the stepping rule, shortest paths.
+"""SAVN's navigation lattice: agent states, their keys, the stepping rule, scenes, shortest paths.
 
-Shared by every scene backend (SAVN's offline data, the live AI2-THOR
-simulator, MiniWorld): a scene is a directed graph over agent states, the
-objects visible from each state, and a way to look from a state.
-
-A state is a position on a 0.25 m grid, a heading in steps of 45 degrees and
-a camera horizon of 0 or 30 degrees; its key is SAVN's
-``"{x:0.2f}|{z:0.2f}|{rotation:d}|{horizon:d}"``. An action moves to the state
-that SAVN's rule predicts (``next_state``) when the scene's graph has that
-edge; otherwise it fails and the state stays as it was.
+Shared by every scene backend: a ``LatticeScene`` is a directed graph over
+agent states, the objects visible from each state and a way to look from a
+state. ``FrameCache``, ``FrameObserver`` and the scene cache files serve the
+rendering backends.
 """
 
 from __future__ import annotations
@@ -274,6 +269,33 @@ class FrameCache:
             while len(self.frames) > self.size:
                 self.frames.popitem(last=False)
         return frame
+
+
+class FrameObserver:
+    """A rendered scene's ``observe``: the frame of a state key, from ``cache`` or ``render(key)``.
+
+    A key that is not a state of the scene is a ValueError naming it.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        successors: Mapping[str, Any],
+        cache: FrameCache,
+        render: Callable[[str], np.ndarray],
+    ):
+        self.name = name
+        self.successors = successors
+        self.cache = cache
+        self.render = render
+
+    def __call__(self, key: str) -> np.ndarray:
+        if key not in self.successors:
+            raise ValueError(
+                f"state key {key!r} is not a state of scene {self.name!r} "
+                f"(its {len(self.successors)} states are the keys of its successors)"
+            )
+        return self.cache.get(self.name, key, lambda: self.render(key))
 
 
 def write_scene_cache(path: Path, successors, visible, **extra: Any) -> None:

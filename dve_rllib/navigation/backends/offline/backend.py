@@ -1,9 +1,7 @@
 """The "savn_offline" backend: SAVN's scenes and episodes, read from its offline data.
 
-The files and their readers are ``savn_format``; this module only serves
-them to the NavigationEnv (the backend protocol is in ``env.py``): scenes
-loaded once and cached, the observation space of the chosen file, SAVN's
-GloVe file next to the scenes, SAVN's fixed val/test episodes if asked.
+``make_backend(config)`` returns a ``SavnOfflineBackend`` over the files
+that ``savn_format`` reads; its config keys are ``DEFAULT_CONFIG``.
 """
 
 from __future__ import annotations
@@ -12,10 +10,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from dve_rllib.navigation import task
-from dve_rllib.navigation.backends.offline.format import (
+from dve_rllib.navigation.backends.offline.savn_format import (
     FEATURE_SHAPE,
     FEATURES_FILE,
     GLOVE_FILE,
@@ -29,6 +28,14 @@ from dve_rllib.navigation.backends.offline.format import (
     observation_kind,
 )
 from dve_rllib.navigation.lattice import LatticeScene
+
+# The config keys this backend reads, with their defaults (see SavnOfflineBackend).
+DEFAULT_CONFIG: dict[str, Any] = {
+    "data_dir": "data/thor_offline_data",
+    "images_file_name": FEATURES_FILE,
+    "episodes_dir": None,
+    "feature_cache_size": 128,
+}
 
 
 class SavnOfflineBackend:
@@ -45,8 +52,10 @@ class SavnOfflineBackend:
     name = "savn_offline"
 
     def __init__(self, config: Mapping[str, Any]):
-        self.data_dir = check_data_dir(config.get("data_dir") or "data/thor_offline_data")
-        self.images_file_name = str(config.get("images_file_name") or FEATURES_FILE)
+        self.data_dir = check_data_dir(config.get("data_dir") or DEFAULT_CONFIG["data_dir"])
+        self.images_file_name = str(
+            config.get("images_file_name") or DEFAULT_CONFIG["images_file_name"]
+        )
         self.kind = observation_kind(self.images_file_name)
         episodes_dir = config.get("episodes_dir")
         self.episodes_dir = (
@@ -57,7 +66,9 @@ class SavnOfflineBackend:
                 f"episodes_dir {str(self.episodes_dir)!r} does not exist (SAVN's episode files "
                 "are the test_val_split/ folder of the allenai/savn repository)"
             )
-        self.cache_size = int(config.get("feature_cache_size", 128))
+        self.cache_size = int(
+            config.get("feature_cache_size", DEFAULT_CONFIG["feature_cache_size"])
+        )
         self._scenes: dict[str, LatticeScene] = {}
         self._episodes: dict[tuple[str, str], list[SavnEpisode]] = {}
 
@@ -74,8 +85,6 @@ class SavnOfflineBackend:
         return scene
 
     def observation_space(self):
-        import gymnasium as gym
-
         if self.kind == "features":
             return gym.spaces.Box(-np.inf, np.inf, FEATURE_SHAPE, np.float32)
         shape = self._frame_shape()
