@@ -1,56 +1,21 @@
 """PPO training throughput (env steps sampled and trained per second) on ProcGen, against its bound.
 
-Runs, in one process and on one local Ray cluster bound to 127.0.0.1, the
-same PPO setting with several RLModules and reports the median over the timed
-iterations (the first iterations are warm-up):
-
-- ``stock``: RLlib's default PPO module (DefaultModelConfig with RLlib's
-  default conv filters for 64x64 frames and an LSTM 256; frames cast to float
-  inside, as the stock encoder needs);
-- ``scalar``: this project's IMPALA CNN-LSTM with the scalar critic (PPO
-  baseline), float32 CNN, values for GAE from the rollout (DVEPPO's default);
-- ``scalar_value_pass``: ``scalar`` with ``values_from_rollout=False`` (RLlib's
-  way: a value pass over the train batch on the learner, in row chunks);
-- ``dve``: ``scalar`` with the DVE critic (N_b = 3) and L_CC on;
-- ``scalar_compile``: ``scalar`` with RLlib's ``torch_compile_learner`` (a trial);
-- ``scalar_bf16`` / ``dve_bf16``: with the CNN under bfloat16 autocast
-  (``cnn_compute_dtype: bfloat16``; the default ``auto`` picks it only on
-  hardware with native bfloat16, and the JSON says what it picked here).
-
-Each project variant's throughput is also given as a fraction of its
-plain-torch bound (``benchmarks/roofline.py``'s ``measure_bound``, same model,
-dtype and setting, measured in this process before Ray starts): the bound
-with values from the rollout is the target's denominator.
-
-Phases of an iteration (medians over the timed iterations):
-``sampling_s`` / ``learner_update_s`` / ``weight_sync_s`` are timed here
-around PPO's three calls; inside the env runners, env stepping, module
-inference and the two connector pipelines are RLlib's own per-step timers
-(means) times the steps per env runner, and ``episode_bookkeeping_s`` is the
-rest of ``sample()``; inside the learner, the project's timers
-(``PhaseTimersMixin``): learner connector, forward, loss, backward, gradient
-clipping, optimizer, per iteration.
-
-Setting (default): coinrun easy, train batch 2048, minibatch 512, 1 epoch,
-2 env runners x 16 envs, max_seq_len 32. ``--paper-scale``: the paper's
-per-learner setting, 64 envs x 256 steps (2 env runners x 32 envs, train
-batch 16384), 3 epochs, 8 minibatches.
+Trains the same PPO setting with several RLModules on one local Ray cluster,
+interleaved (one iteration of each variant per round), and gives each project
+variant's speed as a fraction of its plain-torch bound (``benchmarks/roofline.py``);
+benchmarks/README.md ("Throughput against its bound") says what each variant and
+phase is.
 
     python benchmarks/throughput.py                          # JSON to benchmarks/out/throughput.json
     python benchmarks/throughput.py --variants dve scalar --iterations 8
     python benchmarks/throughput.py --paper-scale --variants scalar dve --warmup 0 --iterations 2
-
-An iteration's wall time covers sampling, the GAE pass and the SGD update
-(PPO samples and learns in turn), so steps/s = train batch / iteration time.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -60,6 +25,17 @@ os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+# The benchmarks/ imports follow the sys.path line above; torch, RLlib and dve_rllib are
+# imported where used, so --help and argument errors answer without loading them.
+from benchmarks.common import inner_phases, local_ray, median_per_key  # noqa: E402
+from benchmarks.reporting import (  # noqa: E402
+    format_throughput_summary,
+    git_info,
+    machine_info,
+    write_json_atomic,
+)
+from benchmarks.roofline import measure_bound  # noqa: E402
 
 #: variant -> (value head, CNN dtype, values from the rollout); "stock" is RLlib's module.
 PROJECT_VARIANTS = {
@@ -204,48 +180,13 @@ class PhaseClock:
         self._ppo_module.synchronous_parallel_sample = self._sample
 
 
-def inner_phases(result: dict, steps_per_runner: int) -> dict[str, float | None]:
-    """The env runners' and the learner's phases of one iteration, from its result dict."""
-    runners = result.get("env_runners", {})
-
-    def per_step(*keys):
-        node = runners
-        for key in keys:
-            node = node.get(key, {}) if isinstance(node, dict) else {}
-        return node if isinstance(node, (int, float)) else None
-
-    phases: dict[str, float | None] = {}
-    for name, keys in (
-        ("env_step_s", ("env_step_timer",)),
-        ("module_inference_s", ("rlmodule_inference_timer",)),
-        ("env_to_module_connector_s", ("env_to_module_connector", "connector_pipeline_timer")),
-        ("module_to_env_connector_s", ("module_to_env_connector", "connector_pipeline_timer")),
-    ):
-        mean = per_step(*keys)
-        phases[name] = None if mean is None else mean * steps_per_runner
-    sample = per_step("sample")
-    known = [v for v in phases.values() if v is not None]
-    phases["env_runner_sample_s"] = sample
-    phases["episode_bookkeeping_s"] = (
-        None if sample is None or len(known) < 4 else max(0.0, sample - sum(known))
-    )
-    from dve_rllib.algorithms.phase_timers import DVE_TIMERS, LEARNER_PHASES
-
-    learner = result.get("learners", {}).get("__all_modules__", {}).get(DVE_TIMERS, {})
-    for name in LEARNER_PHASES:
-        key = name if name.startswith("learner") else f"learner_{name}"
-        phases[f"{key}_s"] = learner.get(f"{name}_s")
-    return phases
-
-
 def measure(variants: list[str], args: argparse.Namespace) -> list[dict]:
     """Trains every variant's algorithm in turn, one iteration each per round.
 
     Interleaved, not one variant after the other: the machine's speed drifts
-    by 10-30% over minutes (measured here), which one-after-the-other runs
-    would read as differences between the variants. All algorithms exist at
-    once (their idle env runners sleep; the head has 2 logical CPUs per
-    variant, this machine's 2 cores do the work one iteration at a time).
+    (benchmarks/README.md), which one-after-the-other runs would read as
+    differences between the variants. All algorithms exist at once (their idle
+    env runners sleep; the head has 2 logical CPUs per variant).
     """
     clock = PhaseClock()
     algos: dict[str, Any] = {}
@@ -292,11 +233,7 @@ def measure(variants: list[str], args: argparse.Namespace) -> list[dict]:
                 "variant": variant,
                 "iteration_seconds": times[variant],
                 "phases_per_iteration": phases[variant],
-                "phases_median_s": {
-                    key: statistics.median(values)
-                    for key in phases[variant][0]
-                    if (values := [p[key] for p in phases[variant] if p[key] is not None])
-                },
+                "phases_median_s": median_per_key(phases[variant]),
                 "median_iteration_seconds": median,
                 "env_steps_per_second": args.train_batch / median,
                 "learner_device": devices[variant],
@@ -330,8 +267,6 @@ def _learner_device_report(learner) -> dict:
 
 def measure_bounds(variants, args) -> dict[str, dict]:
     """The plain-torch bound of each variant (measured once per distinct model and dtype)."""
-    from benchmarks.roofline import measure_bound
-
     by_model: dict[tuple[str, str], dict] = {}
     bounds: dict[str, dict] = {}
     for variant in variants:
@@ -369,7 +304,7 @@ TARGETS = {
 PAPER_SCALE = {"envs": 64, "train_batch": 64 * 256, "minibatch": 64 * 256 // 8, "epochs": 3}
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -401,6 +336,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--ray-address", default=None, help="join this cluster instead of starting one"
     )
+    return parser
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.paper_scale:
         for key, value in PAPER_SCALE.items():
@@ -434,48 +374,41 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from benchmarks.roofline import machine_info
-    from dve_rllib.models.precision import resolve_compute_dtype
-
     # Before Ray starts, in this process: the plain-torch bound of each model.
     bounds = {} if args.no_bound else measure_bounds(args.variants, args)
-
-    import ray
-
-    from dve_rllib.local_ray.head import start_local_head
-
     # Logical CPUs: each variant's env runners hold theirs while the others train.
     num_cpus = max(args.num_cpus, args.env_runners * len(args.variants))
-    head = (
-        None
-        if args.ray_address
-        else start_local_head(num_cpus=num_cpus, num_gpus=1 if args.gpu else 0)
-    )
-    ray.init(address=args.ray_address or head.address, log_to_driver=False)
-    try:
+    with local_ray(num_cpus, num_gpus=1 if args.gpu else 0, address=args.ray_address):
         results = measure(list(args.variants), args)
-    finally:
-        ray.shutdown()
-        if head is not None:
-            head.stop()
     # Again after training: the bound's drift over the run is part of its uncertainty.
     bounds_after = {} if args.no_bound else measure_bounds(args.variants, args)
-
     for result in results:
-        if result["variant"] not in bounds:
-            continue
-        measured = [bounds[result["variant"]], bounds_after[result["variant"]]]
-        result["bound"] = {
-            "with_rollout_values": statistics.fmean(
-                b["bound_with_rollout_values"] for b in measured
-            ),
-            "with_value_pass": statistics.fmean(b["bound_with_value_pass"] for b in measured),
-            "with_rollout_values_before_after": [b["bound_with_rollout_values"] for b in measured],
-            "phases_median_s_before_after": [b["phases_median_s"] for b in measured],
-        }
-        result["fraction_of_bound"] = (
-            result["env_steps_per_second"] / result["bound"]["with_rollout_values"]
-        )
+        if result["variant"] in bounds:
+            _add_bound(result, [bounds[result["variant"]], bounds_after[result["variant"]]])
+    report = build_report(args, results)
+    write_json_atomic(args.out, report)
+    print()
+    print(format_throughput_summary(report))
+    print(f"written: {args.out}")
+    return 0
+
+
+def _add_bound(result: dict[str, Any], measured: list[dict[str, Any]]) -> None:
+    """The bound before and after the training, and the training's fraction of their mean."""
+    result["bound"] = {
+        "with_rollout_values": statistics.fmean(b["bound_with_rollout_values"] for b in measured),
+        "with_value_pass": statistics.fmean(b["bound_with_value_pass"] for b in measured),
+        "with_rollout_values_before_after": [b["bound_with_rollout_values"] for b in measured],
+        "phases_median_s_before_after": [b["phases_median_s"] for b in measured],
+    }
+    result["fraction_of_bound"] = (
+        result["env_steps_per_second"] / result["bound"]["with_rollout_values"]
+    )
+
+
+def build_report(args: argparse.Namespace, results: list[dict]) -> dict[str, Any]:
+    from dve_rllib.models.precision import resolve_compute_dtype
+
     by_variant = {r["variant"]: r for r in results}
     report = {
         "setting": {
@@ -497,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
             **machine_info(),
             "cnn_compute_dtype_auto": resolve_compute_dtype("auto", "cpu"),
         },
-        "git_commit": _git_commit(),
+        "git_commit": git_info()["git_commit"],
         "targets": TARGETS,
         "results": results,
     }
@@ -508,41 +441,7 @@ def main(argv: list[str] | None = None) -> int:
         report["rollout_values_speedup"] = paired_ratio(by_variant, "scalar_value_pass", "scalar")
     if "stock" in by_variant and "scalar" in by_variant:
         report["scalar_over_stock_speed"] = paired_ratio(by_variant, "stock", "scalar")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, args.out)
-
-    print("\nvariant             median s/iter   env steps/s   of bound")
-    for r in results:
-        fraction = r.get("fraction_of_bound")
-        print(
-            f"{r['variant']:<19} {r['median_iteration_seconds']:>13.2f} "
-            f"{r['env_steps_per_second']:>13.1f}   "
-            + (f"{100 * fraction:5.1f}%" if fraction is not None else "  -")
-        )
-    print("\nphases (median s per iteration):")
-    for r in results:
-        phases = ", ".join(f"{k[:-2]} {v:.2f}" for k, v in r["phases_median_s"].items())
-        print(f"  {r['variant']}: {phases}")
-    if "dve_overhead" in report:
-        print(f"DVE overhead vs scalar critic: {100 * report['dve_overhead']:+.1f}%")
-    if "rollout_values_speedup" in report:
-        print(f"values from the rollout / value pass: {report['rollout_values_speedup']:.2f}x")
-    if "scalar_over_stock_speed" in report:
-        print(f"IMPALA CNN-LSTM speed / stock model speed: {report['scalar_over_stock_speed']:.2f}")
-    print(f"cnn_compute_dtype 'auto' on this CPU: {report['machine']['cnn_compute_dtype_auto']}")
-    print(f"written: {args.out}")
-    return 0
-
-
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
+    return report
 
 
 if __name__ == "__main__":

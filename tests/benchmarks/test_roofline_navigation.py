@@ -1,4 +1,4 @@
-"""benchmarks/roofline.py --navigation: the navigation bound next to DVEIMPALA's training.
+"""benchmarks/roofline_navigation.py: the navigation bound next to DVEIMPALA's training.
 
 Tiny sizes (a 16-cell LSTM, 2 envs x 4 steps, a train batch of 8): the
 bounds and the env alone without Ray (fast), then the same with a short
@@ -18,6 +18,14 @@ from tests.benchmarks.scripts import load_script
 TINY_MODEL = {"lstm_cell_size": 16, "max_seq_len": 4, "cnn_channels": [4], "nav_embed_dim": 8}
 TINY_ARGS = ["--envs", "2", "--steps", "4", "--train-batch", "8", "--threads", "1"]
 TINY_ARGS += ["--env-steps", "20", "--model-config", json.dumps(TINY_MODEL)]
+
+
+def _roofline():
+    return load_script("roofline_navigation")
+
+
+def _columns():
+    return load_script("reporting").NAVIGATION_COLUMNS
 
 
 def _positive_finite(x) -> bool:
@@ -42,15 +50,14 @@ def _table_rows(text: str, columns) -> dict[str, list[str]]:
 
 
 def test_bounds_and_env_without_training(tmp_path, capsys):
-    roofline = load_script("roofline")
     out = tmp_path / "nav.json"
-    argv = ["--navigation", "savn_offline", "miniworld", "--no-training", "--rounds", "2"]
-    assert roofline.main([*argv, *TINY_ARGS, "--out", str(out)]) == 0
-    rows = _table_rows(capsys.readouterr().out, roofline.NAVIGATION_COLUMNS)
+    argv = ["--paths", "savn_offline", "miniworld", "--no-training", "--rounds", "2"]
+    assert _roofline().main([*argv, *TINY_ARGS, "--out", str(out)]) == 0
+    rows = _table_rows(capsys.readouterr().out, _columns())
     assert set(rows) == {"savn_offline", "miniworld"}
     report = json.loads(out.read_text())
     for path, cells in rows.items():
-        assert len(cells) == len(roofline.NAVIGATION_COLUMNS) - 1
+        assert len(cells) == len(_columns()) - 1
         assert cells[-3:] == ["-", "-", "-"]  # no training, no fraction
         entry = report["paths"][path]
         assert len(entry["bounds"]) == 2 and entry["training"] == []
@@ -69,12 +76,11 @@ def test_bounds_and_env_without_training(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_training_on_savn_offline_gives_a_fraction(tmp_path, capsys):
-    roofline = load_script("roofline")
     out = tmp_path / "nav.json"
-    argv = ["--navigation", "savn_offline", "--rounds", "1", "--iterations", "2"]
+    argv = ["--paths", "savn_offline", "--rounds", "1", "--iterations", "2"]
     argv += ["--warmup", "2", "--min-time-s", "2"]
-    assert roofline.main([*argv, *TINY_ARGS, "--out", str(out)]) == 0
-    rows = _table_rows(capsys.readouterr().out, roofline.NAVIGATION_COLUMNS)
+    assert _roofline().main([*argv, *TINY_ARGS, "--out", str(out)]) == 0
+    rows = _table_rows(capsys.readouterr().out, _columns())
     entry = json.loads(out.read_text())["paths"]["savn_offline"]
     assert _positive_finite(entry["training_env_steps_per_s"])
     assert entry["fraction_of_bound"] == pytest.approx(
@@ -93,14 +99,14 @@ def test_training_on_savn_offline_gives_a_fraction(tmp_path, capsys):
     [
         (["--train-batch", "6"], "--train-batch"),  # not whole sequences of 4
         (["--model-config", '{"lstm_cell_size": 0}'], "--model-config"),
-        (["--navigation", "ai2thor"], "--navigation"),
+        (["--paths", "ai2thor"], "--paths"),
     ],
 )
 def test_bad_navigation_setting_exits_2_and_writes_nothing(tmp_path, capsys, argv, flag):
     out = tmp_path / "nav.json"
-    args = ["--navigation", "savn_offline", *TINY_ARGS, *argv, "--out", str(out)]
+    args = ["--paths", "savn_offline", *TINY_ARGS, *argv, "--out", str(out)]
     with pytest.raises(SystemExit) as exc:
-        load_script("roofline").main(args)
+        _roofline().main(args)
     assert exc.value.code == 2
     assert flag in capsys.readouterr().err
     assert not list(tmp_path.iterdir())

@@ -1,4 +1,5 @@
-"""benchmarks/throughput.py's argument checks and phase arithmetic, and benchmarks/gpu.sh's guard.
+"""benchmarks/throughput.py's argument checks and phase arithmetic (benchmarks/common.py's
+``inner_phases``), and benchmarks/gpu.sh's guard.
 
 No training here (the benchmark itself is measured, not tested): what could
 silently give wrong figures is checked in-process, on hand-made inputs.
@@ -57,7 +58,7 @@ def test_env_runner_phases_are_per_step_means_times_steps_and_the_rest_is_bookke
             "__all_modules__": {"dve_timers": {"forward_s": 1.5, "learner_connector_s": 0.2}}
         },
     }
-    phases = _throughput().inner_phases(result, steps_per_runner=64)
+    phases = load_script("common").inner_phases(result, steps_per_runner=64)
     assert phases["env_step_s"] == pytest.approx(0.64)
     assert phases["module_inference_s"] == pytest.approx(1.28)
     assert phases["episode_bookkeeping_s"] == pytest.approx(2.5 - 64 * 0.033)
