@@ -1,30 +1,10 @@
 """A3C against Dynamic A3C on a fixed small navigation task, with the same settings and seeds.
 
-The paper's claim for visual navigation is sample efficiency (Dynamic A3C at
-about 30% test success after 2M episodes where A3C needs about 4M). This
-study measures the same comparison at a size that learns on 2 CPUs:
-
-- Task: MiniWorld kitchens exported in SAVN's offline format (``rllib
-  navigation export-miniworld``, 32x32 frames) and read through the
-  ``savn_offline`` backend: training scenes kitchen 1-4, validation scenes
-  kitchen 21 and 23 (their val split), targets Fridge, Microwave, Toaster.
-- Methods: the navigation table's (``NAVIGATION_VARIANTS`` of the tuned
-  examples): ``a3c`` (scalar critic) and ``dve_a3c`` (DVE critic with L_CC),
-  DVEIMPALA standing in for A3C as in ``miniworld_nav_short.yaml`` (1 env
-  runner x 4 envs, 30 steps, lr 1e-3, a small CNN-LSTM). SAVN's two methods
-  join through ``--methods`` once that algorithm is in NAVIGATION_VARIANTS.
-- Seeds 0, 1, 2 for every method; all runs see the same val episodes (the
-  split's fixed sequence, ``evaluate_navigation``).
-- Budget: wall clock (``--hours``, default 2). Work goes in rounds: each run
-  trains ``--chunk`` more env steps, one run at a time (2 cores), then is
-  evaluated on val; a round starts only if it is expected to fit.
-
-Resumable: every run keeps its checkpoint and ``state.json`` under
-``OUT/runs/<method>-s<seed>/``, the study its used time in ``OUT/study.json``
-(each replaced by rename); killed, run the same command again and it goes on
-from the last finished chunk of every run. Writes ``OUT/curves.png`` (val
-success and SPL against env steps: mean over seeds, band min to max),
-``OUT/table.md`` (the final table and the verdict) and ``OUT/summary.json``.
+Resumable rounds of training and validation per method and seed within a
+wall-clock budget; writes ``OUT/curves.png``, ``OUT/table.md`` (the final table
+and the verdict) and ``OUT/summary.json``. The design (task, methods, seeds,
+budget, resume, outputs) is in docs/navigation.md, "A3C against Dynamic A3C:
+the study".
 
     python benchmarks/navigation_study.py --out benchmarks/out/navigation_study
     python benchmarks/navigation_study.py --out /tmp/s --hours 0.05 --chunk 240 --eval-episodes 6
@@ -467,7 +447,7 @@ def write_outputs(out: Path, states: list[dict], methods: Sequence[str], study: 
 # ---------------------------------------------------------------- main
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -480,6 +460,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
     parser.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS))
     parser.add_argument("--data-dir", type=Path, help="the export (default OUT/scenes)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
 
     from dve_rllib.tuned_examples.generate import NAVIGATION_VARIANTS
@@ -512,8 +497,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     export_task(data_dir)
     states = load_states(out, args.methods, args.seeds)
-    budget_s = args.hours * 3600
+    train_rounds(states, out, data_dir, args.chunk, args.eval_episodes, args.hours * 3600)
+    print(write_outputs(out, states, args.methods, study))
+    print(f"written: {out / 'table.md'}, {out / 'curves.png'}, {out / 'summary.json'}")
+    return 0
 
+
+def train_rounds(
+    states: list[dict], out: Path, data_dir: Path, chunk: int, eval_episodes: int, budget_s: float
+) -> None:
+    """Chunks of the runs, round by round, on a local Ray head, while the next round fits."""
     import ray
 
     import dve_rllib
@@ -540,8 +533,8 @@ def main(argv: list[str] | None = None) -> int:
             state = states[index]
             run_dir = out / "runs" / run_name(state["method"], state["seed"])
             run_dir.mkdir(parents=True, exist_ok=True)
-            target = (len(state["evals"]) + 1) * args.chunk
-            train_chunk(state, data_dir, run_dir, target, args.eval_episodes)
+            target = (len(state["evals"]) + 1) * chunk
+            train_chunk(state, data_dir, run_dir, target, eval_episodes)
             last = state["evals"][-1]
             print(
                 f"{run_name(state['method'], state['seed'])}: {state['env_steps']} env steps, "
@@ -552,9 +545,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         ray.shutdown()
         head.stop()
-    print(write_outputs(out, states, args.methods, study))
-    print(f"written: {out / 'table.md'}, {out / 'curves.png'}, {out / 'summary.json'}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -79,12 +79,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from dve_rllib.analysis.outputs import json_bytes, write_file
     from dve_rllib.testbed.env import optimal_return, resolve_testbed_config
-    from dve_rllib.testbed.study import (
-        DEFAULT_TRAINING,
-        METRICS,
-        run_study,
-        summary_table,
-    )
+    from dve_rllib.testbed.study import DEFAULT_TRAINING, run_study, summary_table
 
     spec = resolve_testbed_config(args.env_config)
     best = optimal_return(args.env_config, DEFAULT_TRAINING["gamma"])
@@ -96,21 +91,6 @@ def main(argv: list[str] | None = None) -> None:
         f"optimal expected return {best:.3f} (gamma {DEFAULT_TRAINING['gamma']})",
         flush=True,
     )
-    done = []
-
-    def progress(row: dict) -> None:
-        done.append(row)
-        print(
-            f"[{len(done)}/{total * checkpoints}] {row['variant']} seed {row['seed']} "
-            f"iteration {row['iteration']}: "
-            f"{row['env_steps']} env steps, trained {row['train_time_s']:.1f} s, "
-            f"measured {row['eval_time_s']:.1f} s | return {row['expected_return']:.2f}, "
-            f"epsilon {row['epsilon']:.4f} (obs-only {row['epsilon_obs_only']:.3f}), "
-            f"pg var {row['pg_variance']:.4g} (exact V {row['pg_variance_exact']:.4g}, "
-            f"none {row['pg_variance_none']:.4g}), confusion {row['confusion']:.3f}",
-            flush=True,
-        )
-
     start = time.perf_counter()
     df = run_study(
         args.variants,
@@ -121,7 +101,7 @@ def main(argv: list[str] | None = None) -> None:
         training=args.training,
         num_minibatches=args.minibatches,
         episodes_per_minibatch=args.episodes_per_minibatch,
-        progress=progress,
+        progress=_progress_printer(total * checkpoints),
     )
     runtime = time.perf_counter() - start
     table = summary_table(df)
@@ -133,9 +113,45 @@ def main(argv: list[str] | None = None) -> None:
         "episodes (critic / exact V(h, M) / no baseline), each under the agent's own policy."
     )
     print(f"total runtime {runtime:.0f} s")
+    report = {
+        "settings": _settings(args, spec),
+        "optimal_return": best,
+        "summary": _summary(df),
+        "rows": df.to_dict(orient="records"),
+        "table": table,
+        "runtime_s": runtime,
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+    }
+    write_file(args.out, json_bytes(report))
+    print(f"wrote {args.out}")
+
+
+def _progress_printer(total: int):
+    """A ``run_study`` progress callback: one line per measured checkpoint."""
+    done = []
+
+    def progress(row: dict) -> None:
+        done.append(row)
+        print(
+            f"[{len(done)}/{total}] {row['variant']} seed {row['seed']} "
+            f"iteration {row['iteration']}: "
+            f"{row['env_steps']} env steps, trained {row['train_time_s']:.1f} s, "
+            f"measured {row['eval_time_s']:.1f} s | return {row['expected_return']:.2f}, "
+            f"epsilon {row['epsilon']:.4f} (obs-only {row['epsilon_obs_only']:.3f}), "
+            f"pg var {row['pg_variance']:.4g} (exact V {row['pg_variance_exact']:.4g}, "
+            f"none {row['pg_variance_none']:.4g}), confusion {row['confusion']:.3f}",
+            flush=True,
+        )
+
+    return progress
+
+
+def _summary(df) -> list[dict]:
+    """Mean and std over seeds of every metric, per variant and iteration."""
+    from dve_rllib.testbed.study import METRICS
 
     grouped = df.groupby(["variant", "iteration"], sort=False)[list(METRICS)]
-    summary = [
+    return [
         {
             "variant": variant,
             "iteration": int(iteration),
@@ -149,36 +165,27 @@ def main(argv: list[str] | None = None) -> None:
         }
         for (variant, iteration), g in grouped
     ]
-    write_file(
-        args.out,
-        json_bytes(
-            {
-                "settings": {
-                    "env_config": args.env_config,
-                    "testbed": {
-                        **dataclasses.asdict(spec),
-                        "goals": spec.goals.tolist(),
-                        "start": spec.start,
-                        "payoffs": spec.payoffs.tolist(),
-                    },
-                    "variants": args.variants,
-                    "seeds": args.seeds,
-                    "train_iterations": args.iterations,
-                    "eval_every": args.eval_every,
-                    "training": {**DEFAULT_TRAINING, **args.training},
-                    "minibatches": args.minibatches,
-                    "episodes_per_minibatch": args.episodes_per_minibatch,
-                },
-                "optimal_return": best,
-                "summary": summary,
-                "rows": df.to_dict(orient="records"),
-                "table": table,
-                "runtime_s": runtime,
-                "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
-            }
-        ),
-    )
-    print(f"wrote {args.out}")
+
+
+def _settings(args: argparse.Namespace, spec) -> dict:
+    from dve_rllib.testbed.study import DEFAULT_TRAINING
+
+    return {
+        "env_config": args.env_config,
+        "testbed": {
+            **dataclasses.asdict(spec),
+            "goals": spec.goals.tolist(),
+            "start": spec.start,
+            "payoffs": spec.payoffs.tolist(),
+        },
+        "variants": args.variants,
+        "seeds": args.seeds,
+        "train_iterations": args.iterations,
+        "eval_every": args.eval_every,
+        "training": {**DEFAULT_TRAINING, **args.training},
+        "minibatches": args.minibatches,
+        "episodes_per_minibatch": args.episodes_per_minibatch,
+    }
 
 
 if __name__ == "__main__":
