@@ -1,30 +1,9 @@
 """Visual navigation throughput: env steps/s of each scene backend, and of A3C-style training.
 
-Three measurements, in one process:
-
-- ``miniworld``: NavigationEnv on the embedded MiniWorld simulator (frames
-  rendered per step), random actions, after its scenes are built;
-- ``savn_offline``: NavigationEnv on SAVN's offline format, read from the
-  same MiniWorld scenes exported by ``export_savn_offline`` (ResNet-sized
-  features from HDF5 per step);
-- ``train_1`` / ``train_2``: DVEIMPALA (DVE critic, L_CC on) on MiniWorld
-  with 1 and 2 env runners on a loopback Ray head, env steps sampled per
-  second over the timed iterations (the first ones build scenes and warm up).
-
-With ``--savn``, SAVN against the non-adaptive agent on the same settings
-(both sample complete episodes, ``max_seq_len`` above the 30-step limit,
-SAVN's adaptation options at their defaults):
-
-- ``savn_train`` / ``dveimpala_train``: training env steps/s of SAVN and of
-  DVEIMPALA (scalar critic, the paper's SAVN and A3C rows), 2 env runners;
-- ``episode_cost``: in this process (local env runners, local learners):
-  each env runner's sampling time per env step, and on the same episodes
-  (SAVN's) each learner's time for the forward pass, loss and backward and
-  the bytes its autograd graph saves for the backward (SAVN's replay keeps
-  the graph of every inner step).
-
-Env rates are medians over repeats of ``--env-steps`` random steps; training
-rates the median of (env steps / wall time) over timed iterations.
+NavigationEnv on MiniWorld and on its ``savn_offline`` export, DVEIMPALA
+training with 1 and 2 env runners, and with ``--savn`` SAVN against
+DVEIMPALA (training rates and per-episode costs); benchmarks/README.md
+("Visual navigation") says what each figure times.
 
     python benchmarks/navigation.py                      # all, JSON to benchmarks/out/
     python benchmarks/navigation.py --skip-training      # the backends only

@@ -1,23 +1,9 @@
 """Short CoinRun runs for the ppo2 fidelity checks: the critic's loss, the L_CC schedule, the CNN dtype.
 
-Three studies, each a grid of configurations x seeds, one training at a time
-on a loopback 2-CPU Ray head (CoinRun easy, 500 levels, 1 env runner x 16
-envs, batch 2048, minibatch 512, 1 epoch, bfloat16 CNN to fit the budget):
-
-* ``critic``: the PPO baseline (scalar critic) with RLlib's clamp of the
-  squared value error vs ppo2's value clipping vs none, each with and without
-  reward normalisation. Reported: the final return (mean episode return of the
-  last 5 iterations) and the critic's explained variance of its value targets
-  (RLlib's ``vf_explained_var``, scale-free, so comparable with and without
-  reward normalisation).
-* ``schedule``: Sparse DVE (N_b = 3) with L_CC ``always`` vs ``plateau`` vs
-  ``after``, with the plateau rule and the pre-training phase scaled to the
-  budget (see ``SCHEDULES``). Reported: final return, attention confusion,
-  the largest head share and the switch step.
-* ``precision``: the PPO baseline (scalar critic, ppo2's defaults) with the
-  CNN in float32 vs bfloat16 autocast, same seeds: the evidence that the
-  bfloat16 default (where the hardware has it) does not change learning.
-  Reported: final return and explained variance, as for ``critic``.
+Three studies (``--study critic``, ``schedule``, ``precision``), each a grid of
+configurations x seeds trained one at a time on a loopback 2-CPU Ray head;
+docs/ppo2.md and benchmarks/README.md ("bfloat16 does not change learning")
+give their settings and results.
 
     python benchmarks/ppo2_procgen.py --study critic --seeds 0 1 --env-steps 24000
     python benchmarks/ppo2_procgen.py --study schedule --seeds 0 1 --env-steps 60000

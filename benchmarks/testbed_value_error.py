@@ -1,15 +1,9 @@
 """Value prediction error and policy-gradient variance of PPO, DVE and Sparse DVE critics.
 
-Trains each variant on the multi-scene testbed (``dve_rllib.testbed.env``)
-for several seeds with DVEPPO and measures every agent exactly, under its own
-current policy, at checkpoints during training
-(``dve_rllib.testbed.study``): Theorem 1's value prediction error
-epsilon, the best error of a critic of the current observation only, and the
-total variance of the minibatch policy gradient with the agent's critic, the
-exact V(h, M) and no baseline as baselines. Checkpoints during training,
-not only at the end: once a policy has converged to near-determinism, every
-critic's job becomes easy, and the policy-gradient variance matters while
-the policy is still learning.
+Trains each variant on the multi-scene testbed for several seeds and measures
+every agent exactly, under its own current policy, at checkpoints during
+training (``dve_rllib.testbed.study``); docs/testbed.md ("The benchmark") says
+what is measured and why.
 
     python benchmarks/testbed_value_error.py                   # 3 variants x 3 seeds
     python benchmarks/testbed_value_error.py --seeds 5 --iterations 120 --eval-every 30
@@ -18,8 +12,7 @@ the policy is still learning.
         --training '{"value_clipping": "rllib", "vf_clip_param": 10.0}'
 
 Prints one line per trained agent and the Markdown table (mean ± std over
-seeds), writes everything to ``benchmarks/out/testbed_value_error.json``. Ray
-runs on a local head bound to 127.0.0.1, started and stopped here.
+seeds), writes everything to ``benchmarks/out/testbed_value_error.json``.
 """
 
 from __future__ import annotations
