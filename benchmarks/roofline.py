@@ -1,6 +1,6 @@
 """Plain-torch upper bound on PPO training throughput for this project's RLModule.
 
-No Ray, no RLlib training stack: :class:`dve_rllib.models.actor_critic.ActorCriticRLModule`
+No Ray, no RLlib training stack: :class:`dve_rllib.procgen.module.ProcGenRLModule`
 is built directly on ProcGen's spaces (64x64x3 uint8 frames, 15 actions) and
 one PPO iteration of E envs x T steps (F = E * T frames) is timed phase by
 phase, in one process and one thread pool:
@@ -159,10 +159,10 @@ def _build_module(model_config: dict[str, Any] | None, dtype: str, seq_len: int)
     import gymnasium as gym
     import numpy as np
 
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.procgen.module import ProcGenRLModule
 
     cfg = {**(model_config or {}), "cnn_compute_dtype": dtype, "max_seq_len": seq_len}
-    return ActorCriticRLModule(
+    return ProcGenRLModule(
         observation_space=gym.spaces.Box(0, 255, OBS_SHAPE, np.uint8),
         action_space=gym.spaces.Discrete(NUM_ACTIONS),
         model_config=cfg,
@@ -696,10 +696,10 @@ def _navigation_spaces(visual: dict[str, Any]):
 
 
 def _build_navigation_module(setting: dict[str, Any], inference_only: bool = False):
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.navigation.module import NavigationRLModule
 
     obs_space, action_space = _navigation_spaces(setting["visual"])
-    return ActorCriticRLModule(
+    return NavigationRLModule(
         observation_space=obs_space,
         action_space=action_space,
         model_config=dict(setting["model_config"]),

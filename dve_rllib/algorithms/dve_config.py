@@ -190,9 +190,11 @@ class DVEConfigMixin:
         return pipeline
 
     def get_default_rl_module_spec(self) -> RLModuleSpec:
-        from dve_rllib.models.actor_critic import ActorCriticRLModule
+        # Deferred: RLlib's TorchRLModule stack loads only when a module is asked for.
+        from dve_rllib.models.spec import ActorCriticRLModuleSpec
 
-        return RLModuleSpec(module_class=ActorCriticRLModule)
+        # Its build picks the ProcGen or the navigation module (dve_rllib/models/spec.py).
+        return ActorCriticRLModuleSpec()
 
     def dve_model_config(self) -> dict[str, Any]:
         """The DVE options the RLModule reads (model_config key = option name)."""

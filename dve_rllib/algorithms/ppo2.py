@@ -145,6 +145,8 @@ class PPO2Config(PPOConfig):
 
     @override(PPOConfig)
     def get_default_rl_module_spec(self) -> RLModuleSpec:
-        from dve_rllib.models.actor_critic import ActorCriticRLModule
+        # Deferred: RLlib's TorchRLModule stack loads only when a module is asked for.
+        from dve_rllib.models.spec import ActorCriticRLModuleSpec
 
-        return RLModuleSpec(module_class=ActorCriticRLModule)
+        # Its build picks the ProcGen or the navigation module (dve_rllib/models/spec.py).
+        return ActorCriticRLModuleSpec()

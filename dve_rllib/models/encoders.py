@@ -1,16 +1,14 @@
-"""Observation encoders: the IMPALA CNN (Espeholt et al. 2018), a small MLP and SAVN's.
+"""Observation encoders (plain torch): the IMPALA CNN (Espeholt et al. 2018), a small MLP.
 
-Plain torch modules that map one observation per row to a flat feature vector;
-the RLModule adds the time axis and the LSTM around them. SAVN's
-:class:`NavigationEncoder` also reads the policy's previous action
-probabilities, which the RLModule carries in its recurrent state.
+Each maps one observation per row to features; the RLModules add the time
+axis and the LSTM. :class:`FrameFeatureMap` is the IMPALA CNN's conv part as
+a pooled feature map (the navigation encoder's frame input).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -134,7 +132,7 @@ class MLPEncoder(nn.Module):
         return self.net(obs.to(torch.float32))
 
 
-class _FrameFeatureMap(nn.Module):
+class FrameFeatureMap(nn.Module):
     """The IMPALA CNN's conv sequences without its linear layer, pooled to a fixed grid.
 
     Frames [N, H, W, C] (uint8 scaled here, as in :class:`ImpalaCNN`) ->
@@ -174,111 +172,3 @@ class _FrameFeatureMap(nn.Module):
         else:
             x = torch.relu(self.stacks(x))
         return self.pool(x)
-
-
-class NavigationEncoder(nn.Module):
-    """SAVN's observation embedding (Wortsman et al. 2019, ``models/basemodel.py``).
-
-    Observations: a Dict with ``"visual"`` and ``"target"`` (NavigationEnv's;
-    its ``"previous_action"`` is not read, see below):
-
-    - ``"visual"`` float (C, h, w), SAVN's ResNet-18 features (512, 7, 7):
-      1x1 conv C -> ``embed_dim`` + ReLU + dropout;
-    - ``"visual"`` uint8 frames (H, W, 3) (MiniWorld, AI2-THOR): the IMPALA
-      CNN's conv sequences (``frame_channels``) + ReLU, average-pooled to 7x7,
-      then the same 1x1 conv;
-    - ``"target"`` (GloVe, 300): linear -> ``embed_dim`` + ReLU;
-    - the previous action probabilities (``num_actions``) -> linear ->
-      ``action_embed_dim`` + ReLU.
-
-    The two embeddings are tiled over the grid and concatenated with the
-    visual map (64 + 64 + 10 = 138 channels), then 1x1 conv -> ``embed_dim``
-    + ReLU + dropout, flattened: ``out_dim`` = 64 * 7 * 7 = 3136, the LSTM input.
-
-    The action probabilities are the policy's own distribution at the previous
-    step (SAVN's ``last_action_probs``, zeros at an episode's start), which the
-    RLModule carries in its recurrent state; so the embedding is split in two
-    for the RLModule's time loop: :meth:`observation_part` (everything that
-    depends on the observation only: run once, batched, on the valid steps)
-    and :meth:`action_part` (per step, given the probabilities).
-    ``forward(obs, action_probs)`` is the two together.
-
-    The split is exact: a tiled (spatially constant) input to a 1x1 conv adds
-    a per-channel constant, so ``pointwise(cat(x, tile(g), tile(a)))`` equals
-    ``conv(x; W_x) + W_g g + W_a a + b``. ``self.pointwise`` keeps SAVN's
-    138-channel weight, read in slices.
-    """
-
-    def __init__(
-        self,
-        observation_space,
-        num_actions: int,
-        embed_dim: int = 64,
-        action_embed_dim: int = 10,
-        dropout: float = 0.25,
-        frame_channels: Sequence[int] = (16, 32, 32),
-        frame_compute_dtype: str = "auto",
-        frame_grid: tuple[int, int] = (7, 7),
-    ):
-        super().__init__()
-        spaces = getattr(observation_space, "spaces", None)
-        if spaces is None or "visual" not in spaces or "target" not in spaces:
-            raise ValueError(
-                "NavigationEncoder needs a Dict observation space with keys 'visual' and "
-                f"'target' (NavigationEnv's), got {observation_space}"
-            )
-        visual, target = spaces["visual"], spaces["target"]
-        visual_shape = tuple(visual.shape)
-        if len(tuple(target.shape)) != 1:
-            raise ValueError(f"'target' must be a vector (GloVe), got shape {target.shape}")
-        if len(visual_shape) != 3:
-            raise ValueError(
-                "'visual' must be features (C, h, w) or uint8 frames (H, W, C), "
-                f"got shape {visual_shape}"
-            )
-        if num_actions < 1 or embed_dim < 1 or action_embed_dim < 1:
-            raise ValueError(
-                f"num_actions {num_actions}, embed_dim {embed_dim} and action_embed_dim "
-                f"{action_embed_dim} must be >= 1"
-            )
-        if not 0.0 <= dropout < 1.0:
-            raise ValueError(f"dropout {dropout}: must be in [0, 1)")
-
-        if np.dtype(visual.dtype) == np.uint8:
-            self.frames = _FrameFeatureMap(
-                visual_shape, frame_channels, frame_grid, frame_compute_dtype
-            )
-            map_channels, self.grid = self.frames.out_channels, tuple(frame_grid)
-        else:
-            self.frames = None
-            map_channels, self.grid = visual_shape[0], visual_shape[1:]
-        self.num_actions = int(num_actions)
-        self.embed_dim = int(embed_dim)
-        self.conv1 = nn.Conv2d(map_channels, embed_dim, kernel_size=1)
-        self.embed_glove = nn.Linear(int(target.shape[0]), embed_dim)
-        self.embed_action = nn.Linear(num_actions, action_embed_dim)
-        self.pointwise = nn.Conv2d(2 * embed_dim + action_embed_dim, embed_dim, kernel_size=1)
-        self.dropout = nn.Dropout(p=dropout)
-        self.out_dim = embed_dim * self.grid[0] * self.grid[1]
-
-    def observation_part(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """[N, embed_dim, *grid]: the pointwise conv's pre-activation, without the action term."""
-        visual = obs["visual"]
-        if self.frames is not None:
-            visual = self.frames(visual)
-        x = self.dropout(torch.relu(self.conv1(visual.to(torch.float32))))
-        glove = torch.relu(self.embed_glove(obs["target"].to(torch.float32)))
-        weight = self.pointwise.weight.flatten(1)  # [embed_dim, 138]
-        e = self.embed_dim
-        pre = nn.functional.conv2d(x, self.pointwise.weight[:, :e], self.pointwise.bias)
-        return pre + (glove @ weight[:, e : 2 * e].T)[:, :, None, None]
-
-    def action_part(self, pre: torch.Tensor, action_probs: torch.Tensor) -> torch.Tensor:
-        """[N, out_dim]: adds the tiled action embedding, ReLU, dropout, flatten."""
-        action = torch.relu(self.embed_action(action_probs.to(torch.float32)))
-        weight = self.pointwise.weight.flatten(1)
-        x = torch.relu(pre + (action @ weight[:, 2 * self.embed_dim :].T)[:, :, None, None])
-        return torch.flatten(self.dropout(x), start_dim=1)
-
-    def forward(self, obs: dict[str, torch.Tensor], action_probs: torch.Tensor) -> torch.Tensor:
-        return self.action_part(self.observation_part(obs), action_probs)

@@ -74,9 +74,9 @@ def test_tsne_subsamples_and_refuses_too_few_steps():
 def test_a_scalar_critic_has_no_decomposition():
     import gymnasium as gym
 
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.procgen.module import ProcGenRLModule
 
-    module = ActorCriticRLModule(
+    module = ProcGenRLModule(
         observation_space=gym.spaces.Box(0, 255, (64, 64, 3), np.uint8),
         action_space=gym.spaces.Discrete(15),
         model_config={"cnn_channels": (4, 8, 8), "cnn_out_dim": 32, "lstm_cell_size": 16},

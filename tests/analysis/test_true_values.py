@@ -71,10 +71,10 @@ def test_levels_are_distinct_training_seeds_and_too_many_are_refused():
 def test_fine_tuning_changes_only_a_copy_of_the_critic_head_and_lowers_its_loss():
     import gymnasium as gym
 
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.procgen.module import ProcGenRLModule
 
     torch.manual_seed(0)
-    module = ActorCriticRLModule(
+    module = ProcGenRLModule(
         observation_space=gym.spaces.Box(0, 255, (64, 64, 3), np.uint8),
         action_space=gym.spaces.Discrete(15),
         model_config={

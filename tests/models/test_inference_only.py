@@ -13,7 +13,7 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
-from dve_rllib.models.actor_critic import ActorCriticRLModule
+from dve_rllib.models.spec import ActorCriticRLModuleSpec
 
 
 def frames(rng, batch_size):
@@ -60,12 +60,12 @@ def test_inference_only_copy_has_no_critic_and_loads_learner_weights(encoder):
 
     def make_module(inference_only):
         torch.manual_seed(0)
-        return ActorCriticRLModule(
+        return ActorCriticRLModuleSpec(
             observation_space=obs_space,
             action_space=action_space,
             inference_only=inference_only,
             model_config={**model_config, "dve_value_head": "dve"},
-        )
+        ).build()
 
     learner_module = make_module(inference_only=False)
     runner_module = make_module(inference_only=True)

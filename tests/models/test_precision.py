@@ -68,11 +68,11 @@ def test_a_bfloat16_cnn_gives_nearly_the_float32_gradient():
     import numpy as np
     from ray.rllib.core.columns import Columns
 
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.models.spec import ActorCriticRLModuleSpec
 
     def module(dtype):
         torch.manual_seed(0)
-        return ActorCriticRLModule(
+        return ActorCriticRLModuleSpec(
             observation_space=gym.spaces.Box(0, 255, (32, 32, 3), np.uint8),
             action_space=gym.spaces.Discrete(5),
             model_config={
@@ -82,7 +82,7 @@ def test_a_bfloat16_cnn_gives_nearly_the_float32_gradient():
                 "dve_value_head": "dve",
                 "cnn_compute_dtype": dtype,
             },
-        )
+        ).build()
 
     generator = torch.Generator().manual_seed(1)
     batch = {

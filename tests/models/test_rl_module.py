@@ -1,4 +1,4 @@
-"""ActorCriticRLModule: shapes, LSTM state across sequence boundaries, masks, no_grad values."""
+"""The default module on Box spaces (ProcGenRLModule): shapes, LSTM state across sequence boundaries, masks, no_grad values."""
 
 import gymnasium as gym
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
-from dve_rllib.models.actor_critic import ActorCriticRLModule
 from dve_rllib.models.columns import DVEColumns
+from dve_rllib.models.spec import ActorCriticRLModuleSpec
 
 FRAMES = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
 VECTORS = gym.spaces.Box(-1.0, 1.0, (5,), np.float32)
@@ -17,12 +17,12 @@ SMALL_CNN = {"cnn_channels": (4, 8, 8), "cnn_out_dim": 32, "lstm_cell_size": 16}
 
 def make_module(obs_space=FRAMES, inference_only=False, **model_config):
     torch.manual_seed(0)
-    return ActorCriticRLModule(
+    return ActorCriticRLModuleSpec(
         observation_space=obs_space,
         action_space=ACTIONS,
         inference_only=inference_only,
         model_config={**SMALL_CNN, **model_config},
-    )
+    ).build()
 
 
 def frames_batch(module, batch_size, seq_len, seed=0, state=None):

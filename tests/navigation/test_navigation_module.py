@@ -1,4 +1,4 @@
-"""SAVN's navigation model as ActorCriticRLModule: NavigationEncoder -> LSTM -> policy + critic.
+"""SAVN's navigation model as NavigationRLModule: NavigationEncoder -> LSTM -> policy + critic.
 
 Fast, no Ray: shapes for features and frames, the previous-action-probabilities
 state, exactness against SAVN's literal embedding, dropout modes, SAVN's
@@ -14,9 +14,8 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
-from dve_rllib.models.actor_critic import ActorCriticRLModule
 from dve_rllib.models.columns import DVEColumns
-from dve_rllib.models.encoders import NavigationEncoder
+from dve_rllib.navigation.module import NavigationEncoder, NavigationRLModule
 
 ACTIONS = gym.spaces.Discrete(6)
 TARGET = gym.spaces.Box(-np.inf, np.inf, (300,), np.float32)
@@ -40,7 +39,7 @@ SMALL = {"lstm_cell_size": 32, "cnn_channels": (4, 8, 8)}
 
 def make_module(obs_space=FEATURES, **model_config):
     torch.manual_seed(0)
-    return ActorCriticRLModule(
+    return NavigationRLModule(
         observation_space=obs_space,
         action_space=ACTIONS,
         model_config={**SMALL, **model_config},
@@ -334,7 +333,7 @@ def test_module_on_navigation_env_observations(tmp_path, write_tiny_savn_dataset
     nav_env.clear_backend_cache()
     try:
         env = nav_env.NavigationEnv(tiny.config())
-        module = ActorCriticRLModule(
+        module = NavigationRLModule(
             observation_space=env.observation_space,
             action_space=env.action_space,
             model_config={"lstm_cell_size": 512, "dve_value_head": "dve", "dve_num_heads": 3},

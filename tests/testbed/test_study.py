@@ -10,7 +10,7 @@ import pytest
 import torch
 from ray.rllib.core.columns import Columns
 
-from dve_rllib.models.actor_critic import ActorCriticRLModule
+from dve_rllib.models.spec import ActorCriticRLModuleSpec
 from dve_rllib.testbed.env import (
     MultiSceneTestbed,
     exact_values,
@@ -45,7 +45,7 @@ def uniform(num_actions: int):
 def make_module(env_config: dict, value_head: str = "dve", num_value_heads: int = 3):
     torch.manual_seed(0)
     env = MultiSceneTestbed(env_config)
-    return ActorCriticRLModule(
+    return ActorCriticRLModuleSpec(
         observation_space=env.observation_space,
         action_space=env.action_space,
         model_config={
@@ -53,7 +53,7 @@ def make_module(env_config: dict, value_head: str = "dve", num_value_heads: int 
             "dve_value_head": value_head,
             "dve_num_heads": num_value_heads,
         },
-    )
+    ).build()
 
 
 # --- epsilon ---------------------------------------------------------------------------

@@ -30,10 +30,14 @@ contains neither ``"ll"`` nor ``"exclude"``: the learned loss is never
 adapted; the critic gets no gradient from the learned loss (it reads neither
 ``h`` nor the probabilities' path), so it stays too. The RLModule passes
 the policy's parameters (encoder, LSTM, policy head) to :func:`inner_step`.
+
+:class:`EpisodeAdaptations` keeps an env runner's episodes' adaptations (the
+parameters in force, the inner steps taken, the open window), one per row.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 
 import torch
@@ -159,3 +163,60 @@ def inner_step(
         loss, list(params.values()), create_graph=create_graph, allow_unused=True
     )
     return sgd_step(params, grads, lr)
+
+
+@dataclasses.dataclass
+class EpisodeAdaptation:
+    """One episode's adaptation on an env runner: the parameters in force and the open window."""
+
+    params: ParamDict
+    next_t: int = 0
+    num_inner_steps: int = 0
+    #: The open window's (latent h_t, logits_t) per step, with their autograd graph.
+    window: list[tuple[torch.Tensor, torch.Tensor]] = dataclasses.field(default_factory=list)
+    #: The last state_out with its graph, inside a window: the inner gradient
+    #: flows back through h, c and prev_probs across the window's steps, as in
+    #: SAVN (the state_in RLlib feeds back is the same values without graph).
+    state: dict[str, torch.Tensor] | None = None
+
+    def adapted(self, params: Mapping[str, torch.Tensor]) -> None:
+        """After an inner step: ``params`` (detached) in force, a new window."""
+        self.params = {n: p.detach().requires_grad_() for n, p in params.items()}
+        self.num_inner_steps += 1
+        self.window, self.state = [], None
+
+
+class EpisodeAdaptations:
+    """Per row of an env runner's batch (one vector-env slot each): its episode's adaptation.
+
+    Rows are the slots in their order, so the rows kept are bounded by
+    ``num_envs_per_env_runner``.
+    """
+
+    def __init__(self):
+        self._rows: dict[int, EpisodeAdaptation] = {}
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def start(self, row: int, params: Mapping[str, torch.Tensor]) -> EpisodeAdaptation:
+        """A new episode in ``row``, with a copy of ``params`` (SAVN's ``get_params``)."""
+        copied = {n: p.detach().clone().requires_grad_() for n, p in params.items()}
+        self._rows[row] = EpisodeAdaptation(params=copied)
+        return self._rows[row]
+
+    def at(self, row: int, t: int) -> EpisodeAdaptation:
+        """``row``'s adaptation, which must have last acted at episode step ``t - 1``."""
+        adaptation = self._rows.get(row)
+        if adaptation is None or adaptation.next_t != t:
+            raise RuntimeError(
+                f"SAVNRLModule: row {row} is at episode step {t}, but this module last acted "
+                f"there at step {None if adaptation is None else adaptation.next_t - 1}: the "
+                "env runner's rows must stay its vector-env slots, one episode each"
+            )
+        return adaptation
+
+    def keep_rows(self, num_rows: int) -> None:
+        """Forgets the rows from ``num_rows`` on: they belong to no vector-env slot any more."""
+        for row in [r for r in self._rows if r >= num_rows]:
+            del self._rows[row]

@@ -1,65 +1,20 @@
-"""SAVN's self-adaptive navigation agent as an RLModule: the project's SAVN model + the learned loss.
+"""SAVN's self-adaptive navigation agent as an RLModule: the navigation model + the learned loss.
 
-:class:`SAVNRLModule` is :class:`~dve_rllib.models.actor_critic.ActorCriticRLModule`
-with the navigation encoder (SAVN's BaseModel) plus SAVN's learned
-interaction loss at ``_learned_loss``
-(:class:`~dve_rllib.navigation.savn.adaptation.LearnedLoss`), and it acts as
-SAVN's workers do: inside every episode, after each window of
-``savn_window_steps`` steps and at most ``savn_max_inner_steps`` times, it
-takes one SGD step (``savn_inner_lr``) of the policy's parameters on the
-learned loss of the window and acts on with the adapted parameters.
-
-Where the pieces run:
-
-- Env runners (``forward_exploration`` and ``forward_inference``: SAVN adapts
-  at test time too). The recurrent state carries the episode's step counter
-  ``"t"`` besides ``h``, ``c`` and ``prev_probs``; ``t == 0`` marks a new
-  episode (RLlib feeds ``get_initial_state()`` to every new episode). The
-  module keeps, per row of the env runner's batch (one row per vector-env
-  slot, in the slot's order, so the cache is bounded by
-  ``num_envs_per_env_runner``), the episode's parameters in force, its
-  number of inner steps and the window's outputs (with their autograd graph:
-  the exploration forward runs under ``torch.enable_grad``). Each row runs
-  with its own parameters via ``torch.func.functional_call``; no weight of
-  the module is ever written. The episode's parameters start as a copy of
-  the module's at its first step (SAVN's ``get_params``), so a weight update
-  that arrives mid-episode does not change them.
-- Learner (``forward_train``): every row must be a whole episode from its
-  start (``t == 0`` in its state_in; SAVNConfig samples complete episodes,
-  and model_config ``max_seq_len`` must exceed the longest episode, else a
-  one-line error). Each row is replayed segment by segment with the
-  parameters in force: the inner steps are rebuilt with ``create_graph=True``
-  from the module's own parameters, so the loss (IMPALA's V-trace, + L_CC
-  for Dynamic SAVN) differentiates through them into the initial parameters
-  and the learned loss (the meta-gradient). The bootstrap timestep that
-  IMPALA's learner appends (``LOSS_MASK`` False) is replayed with the last
-  parameters and never triggers an inner step: the env runner never acted
-  there. Under ``torch.no_grad`` the replay still takes the inner steps
-  (they need a gradient) but keeps no graph for a meta-gradient.
-
-Cost: an env runner steps its rows one at a time (each with its own
-parameters) and keeps, per row, a copy of the adapted parameters and the
-open window's graph; the learner replays row by row, window by window, and
-keeps the graph of every inner step until the backward pass
-(``benchmarks/navigation.py --savn`` measures both against DVEIMPALA).
-
-Dropout: the env runners act in eval mode (RLlib), i.e. without dropout; the
-replay runs in eval mode too, so that it rebuilds the runner's inner steps
-exactly (a second dropout draw would give other windows and other adapted
-weights). SAVN samples and trains with dropout 0.25; here ``nav_dropout``
-has no effect for SAVN.
-
-model_config keys, besides ActorCriticRLModule's: ``savn_inner_lr``,
-``savn_window_steps``, ``savn_max_inner_steps``
-(:data:`dve_rllib.options.SAVN_DEFAULTS`; SAVNConfig sets them from its
-options of the same names).
+:class:`SAVNRLModule` is :class:`~dve_rllib.navigation.module.NavigationRLModule`
+with SAVN's learned interaction loss
+(:class:`~dve_rllib.navigation.savn.adaptation.LearnedLoss`): inside every
+episode, after each window of ``savn_window_steps`` steps and at most
+``savn_max_inner_steps`` times, it takes one SGD step (``savn_inner_lr``) of
+the policy's parameters on the window's learned loss, on the env runners
+(per row, :class:`~dve_rllib.navigation.savn.adaptation.EpisodeAdaptations`)
+and again, differentiably, in the learner's replay of each whole episode.
+How and why: docs/navigation.md ("SAVN and Dynamic SAVN").
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -70,9 +25,15 @@ from ray.rllib.utils.annotations import override
 from torch import nn
 from torch.func import functional_call
 
-from dve_rllib.models.actor_critic import ActorCriticRLModule
 from dve_rllib.models.columns import DVEColumns
-from dve_rllib.navigation.savn.adaptation import LearnedLoss, inner_step, interaction_loss
+from dve_rllib.navigation.module import NavigationRLModule
+from dve_rllib.navigation.savn.adaptation import (
+    EpisodeAdaptation,
+    EpisodeAdaptations,
+    LearnedLoss,
+    inner_step,
+    interaction_loss,
+)
 from dve_rllib.options import SAVN_DEFAULTS
 
 #: The parameters SAVN's inner step leaves alone (name prefixes): the learned loss
@@ -93,20 +54,6 @@ def check_savn_options(options: Mapping[str, Any], where: str = "") -> dict[str,
     return values
 
 
-@dataclasses.dataclass
-class _Adaptation:
-    """One episode's adaptation on an env runner: the parameters in force and the open window."""
-
-    params: dict[str, torch.Tensor]
-    next_t: int = 0
-    num_inner_steps: int = 0
-    window: list[tuple[torch.Tensor, torch.Tensor]] = dataclasses.field(default_factory=list)
-    # The last state_out with its graph, inside a window: the inner gradient
-    # flows back through h, c and prev_probs across the window's steps, as in
-    # SAVN (the state_in RLlib feeds back is the same values without graph).
-    state: dict[str, torch.Tensor] | None = None
-
-
 class _Segment(nn.Module):
     """Runs the RLModule's policy over a segment, for ``functional_call`` with other parameters.
 
@@ -116,26 +63,22 @@ class _Segment(nn.Module):
     the RLModule (that would nest the module in itself).
     """
 
-    def __init__(self, module: SAVNRLModule):
+    def __init__(self, module: nn.Module, segment: Callable[[dict[str, Any]], tuple]):
         super().__init__()
-        self.m = module
+        self.m = module  # the parameters' owner: functional_call swaps "m.<name>"
+        self.segment = segment
 
     def forward(self, batch: dict[str, Any]):
-        return self.m._segment(batch)
+        return self.segment(batch)
 
 
-class SAVNRLModule(ActorCriticRLModule):
+class SAVNRLModule(NavigationRLModule):
     """The SAVN model (navigation encoder, LSTM, heads) + SAVN's learned loss and inner steps."""
 
-    @override(ActorCriticRLModule)
+    @override(NavigationRLModule)
     def setup(self):
         super().setup()
-        if not self._navigation:
-            raise ValueError(
-                "SAVNRLModule needs the navigation encoder (SAVN's model): model_config "
-                "encoder 'auto' or 'navigation' on NavigationEnv's observations"
-            )
-        if self._values_from_rollout:
+        if self.model_config["values_from_rollout"]:
             raise ValueError(
                 "model_config['values_from_rollout'] = True: SAVNRLModule's env runners "
                 "compute no values (IMPALA's learner computes them)"
@@ -147,9 +90,9 @@ class SAVNRLModule(ActorCriticRLModule):
         num_actions = int(self.action_space.n)
         self._learned_loss = LearnedLoss(self._window_steps, self._cell_size + num_actions)
         # Env runner side: row (vector-env slot) -> its episode's adaptation.
-        self._adaptations: dict[int, _Adaptation] = {}
+        self._adaptations = EpisodeAdaptations()
 
-    @override(ActorCriticRLModule)
+    @override(NavigationRLModule)
     def get_initial_state(self) -> dict[str, np.ndarray]:
         state = super().get_initial_state()
         # The episode's step counter: 0 marks a new episode, and its value says
@@ -165,14 +108,14 @@ class SAVNRLModule(ActorCriticRLModule):
 
     def _segment(self, batch: dict[str, Any]):
         """(features, latent, logits, state_out) of a [B, T] segment with the module's parameters."""
-        features, latent, state_out = self._encode_navigation(batch)
+        features, latent, state_out = self._encode(batch)
         state_out["t"] = batch[Columns.STATE_IN]["t"] + latent.shape[1]
-        return features, latent, self._pi(latent), state_out
+        return features, latent, self._logits(latent), state_out
 
     def run_segment(self, params: Mapping[str, torch.Tensor], batch: dict[str, Any]):
         """:meth:`_segment` with ``params`` (adapted-parameter name -> tensor) in place of the module's."""
         prefixed = {"m." + name: value for name, value in params.items()}
-        return functional_call(_Segment(self), prefixed, (batch,))
+        return functional_call(_Segment(self, self._segment), prefixed, (batch,))
 
     def inner_step(
         self,
@@ -214,9 +157,7 @@ class SAVNRLModule(ActorCriticRLModule):
                     new = self.inner_step(
                         adaptation.params, latent, step_logits, create_graph=False
                     )
-                adaptation.params = {n: p.detach().requires_grad_() for n, p in new.items()}
-                adaptation.num_inner_steps += 1
-                adaptation.window, adaptation.state = [], None
+                adaptation.adapted(new)
             # Only steps inside a window that may close need a graph (with
             # savn_inner_lr 0 an inner step changes nothing: none is taken).
             needs_graph = t < self._window_steps * self._max_inner_steps and self._inner_lr > 0
@@ -235,35 +176,21 @@ class SAVNRLModule(ActorCriticRLModule):
             adaptation.next_t = t + 1
             logits.append(row_logits.detach())
             state_outs.append({k: v.detach() for k, v in state_out.items()})
-        # Rows beyond this batch belong to no vector-env slot any more.
-        for row in [r for r in self._adaptations if r >= len(steps)]:
-            del self._adaptations[row]
+        self._adaptations.keep_rows(len(steps))
         return {
             Columns.ACTION_DIST_INPUTS: torch.cat(logits),
             Columns.STATE_OUT: {k: torch.cat([s[k] for s in state_outs]) for k in state_outs[0]},
         }
 
-    def _adaptation_of(self, row: int, t: int) -> _Adaptation:
+    def _adaptation_of(self, row: int, t: int) -> EpisodeAdaptation:
         if t == 0:
             # A new episode starts with a copy of the current weights (SAVN's get_params).
-            params = {
-                n: p.detach().clone().requires_grad_()
-                for n, p in self._adapted_parameters().items()
-            }
-            self._adaptations[row] = _Adaptation(params=params)
-            return self._adaptations[row]
-        adaptation = self._adaptations.get(row)
-        if adaptation is None or adaptation.next_t != t:
-            raise RuntimeError(
-                f"SAVNRLModule: row {row} is at episode step {t}, but this module last acted "
-                f"there at step {None if adaptation is None else adaptation.next_t - 1}: the "
-                "env runner's rows must stay its vector-env slots, one episode each"
-            )
-        return adaptation
+            return self._adaptations.start(row, self._adapted_parameters())
+        return self._adaptations.at(row, t)
 
     # --- learner ---------------------------------------------------------------------
 
-    @override(ActorCriticRLModule)
+    @override(NavigationRLModule)
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         """Each row (one whole episode) replayed with the parameters in force at each step."""
         obs = batch[Columns.OBS]
@@ -308,7 +235,7 @@ class SAVNRLModule(ActorCriticRLModule):
             torch.cat([_pad_time(r[i], seq_len) for r in rows]) for i in range(3)
         )
         embeddings = {"features": features, "latent": latent}
-        _, alpha, mu = self._head(embeddings)
+        _, alpha, mu = self._critic(embeddings)
         return {
             Columns.ACTION_DIST_INPUTS: logits,
             Columns.EMBEDDINGS: embeddings,

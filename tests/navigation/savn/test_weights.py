@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from ray.rllib.core.columns import Columns
 from tests.navigation.savn.savn_reference import SavnBaseModel, SavnModel, randomized
 
-from dve_rllib.models.actor_critic import ActorCriticRLModule
+from dve_rllib.navigation.module import NavigationRLModule
 from dve_rllib.navigation.savn.weights import (
     BASEMODEL_KEYS,
     SavnWeightsError,
@@ -47,7 +47,7 @@ def savn_file(tmp_path, state, name="nonadaptivea3c_pretrained.dat", legacy=True
 
 def a3c_module(**model_config):
     torch.manual_seed(0)
-    return ActorCriticRLModule(
+    return NavigationRLModule(
         observation_space=OBS,
         action_space=ACTIONS,
         model_config={"lstm_cell_size": 512, "dve_value_head": "scalar", **model_config},
