@@ -245,9 +245,9 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "savn_runner_does_not_adapt",
-        "dve_rllib/navigation/savn/module.py",
-        "adaptation.params = {n: p.detach().requires_grad_() for n, p in new.items()}",
-        "adaptation.params = {n: p.detach().requires_grad_() for n, p in adaptation.params.items()}",
+        "dve_rllib/navigation/savn/adaptation.py",
+        "self.params = {n: p.detach().requires_grad_() for n, p in params.items()}",
+        "self.params = {n: p.detach().requires_grad_() for n, p in self.params.items()}",
         (
             f"{SAVN_MODULE}::test_learner_replay_rebuilds_the_env_runners_logits_and_adaptation_changes_them",
         ),
@@ -255,7 +255,7 @@ FAULTS: tuple[Fault, ...] = (
     ),
     Fault(
         "nav_loop_steps_padding",
-        "dve_rllib/models/actor_critic.py",
+        "dve_rllib/navigation/module.py",
         "            n = int(active[t])\n",
         "            n = batch_size\n",
         (f"{NAV_MODEL}::test_the_recurrent_loop_steps_only_the_rows_inside_their_sequence",),

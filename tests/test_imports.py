@@ -135,3 +135,26 @@ def test_no_import_runs_upwards_even_inside_a_function(layer, forbidden):
         if upward:
             offenders[str(path.relative_to(PACKAGE))] = upward
     assert offenders == {}
+
+
+#: The method core (docs/architecture.md): the top-level modules and these folders.
+CORE_FOLDERS = ("models", "algorithms", "connectors", "checkpoint")
+DOMAINS = ("dve_rllib.procgen", "dve_rllib.navigation", "dve_rllib.testbed")
+
+
+def test_the_core_imports_no_domain_even_inside_a_function():
+    # The default module's spec names the domains' modules as import paths
+    # (models/spec.py), resolved when a module is built, never imported here.
+    core = [p for p in PACKAGE.glob("*.py") if p.name != "__init__.py"]
+    core += [p for folder in CORE_FOLDERS for p in sorted((PACKAGE / folder).rglob("*.py"))]
+    offenders = {
+        str(path.relative_to(PACKAGE)): found
+        for path in core
+        if (found := sorted(m for m in _dve_modules_imported(path) if m.startswith(DOMAINS)))
+    }
+    assert offenders == {}
+
+
+def test_the_default_spec_loads_no_domain_until_it_builds():
+    loaded = modules_loaded_by("import dve_rllib.models.spec\nimport dve_rllib.algorithms")
+    assert not [m for m in loaded if m.startswith(DOMAINS)], sorted(loaded)

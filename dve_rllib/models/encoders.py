@@ -102,8 +102,7 @@ class ImpalaCNN(nn.Module):
         x = _frames_nchw(frames)
         if autocast_dtype(self.compute_dtype, x.device.type) is not None:
             # Mixed precision: weights stay float32, the convolutions run in
-            # bfloat16 (2.4x faster fwd+bwd on a CPU with AVX512-BF16), the
-            # features return as float32 to the LSTM and the heads.
+            # bfloat16 (docs/model.md), the features return as float32.
             with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
                 x = self.stacks(x)
                 x = torch.relu(self.fc(torch.relu(torch.flatten(x, start_dim=1))))

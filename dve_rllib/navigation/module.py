@@ -243,7 +243,7 @@ class NavigationRLModule(ActorCriticRLModule):
             n = int(active[t])
             step_features = self._encoder.action_part(pre[:n, t], probs[:n])
             # The LSTM's own weights through the plain cell, not nn.LSTM on a
-            # 1-step sequence (4x faster with gradients, same numbers).
+            # 1-step sequence: same numbers, faster (docs/navigation.md).
             h_n, c_n = torch.lstm_cell(step_features, (h[:n], c[:n]), *weights)
             probs_n = torch.softmax(self._logits(h_n), dim=-1)
             # Rows past their end keep the state of their last valid step.

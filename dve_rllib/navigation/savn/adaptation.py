@@ -1,38 +1,11 @@
-"""SAVN's test-time adaptation in plain torch: the learned interaction loss and the inner SGD step.
+"""SAVN's test-time adaptation in plain torch: the learned loss, the inner step, the episode state.
 
-SAVN (Wortsman et al. 2019, allenai/savn ``models/savn.py``, ``models/tcn.py``,
-``runners/train_util.py``) adapts the policy inside every episode: after each
-window of ``num_steps`` (6) steps, while the episode goes on and at most
-``gradient_limit`` (4) times, the learned loss of the window gives one SGD
-step on the policy's parameters (``inner_lr`` 1e-4), with ``create_graph``
-so that the episode's loss differentiates through it into the initial
-parameters and the learned loss's own.
-
-The learned loss (:class:`LearnedLoss`): the window's rows are
-``[h_t, softmax(logits_t)]`` (the LSTM output and the action probabilities
-of each step, 512 + 6 in SAVN); a temporal conv net reads them with the
-window's *steps as channels* and the feature axis as the sequence axis
-(``TemporalConvNet(num_steps, [10, 1], kernel_size=2)`` on a
-``[1, num_steps, features]`` input), and the loss is the L2 norm of its
-``[1, features]`` output. SAVN's TCN differs from the TCN it was modified
-from (locuslab/TCN): no weight norm, no dropout, no residual connection;
-each block is ``conv1 -> chomp -> leaky_relu``; each block's second conv
-(``ll_conv2``) is built but never used, and so are ``ll_key`` and
-``ll_linear``. They are kept here as parameters, under SAVN's own names, so
-that SAVN's checkpoints load key for key (``ll_key.weight``,
-``ll_tc.ll_temporal_block0.ll_conv1.weight``, ...); they get no gradient.
-Their initialisation is PyTorch's default, as in SAVN (its ``weights_init``
-runs before the ``ll_`` layers exist and ``TemporalBlock.init_weights`` is
-never called).
-
-What SAVN adapts (``SGD_step``): every parameter with a gradient whose name
-contains neither ``"ll"`` nor ``"exclude"``: the learned loss is never
-adapted; the critic gets no gradient from the learned loss (it reads neither
-``h`` nor the probabilities' path), so it stays too. The RLModule passes
-the policy's parameters (encoder, LSTM, policy head) to :func:`inner_step`.
-
-:class:`EpisodeAdaptations` keeps an env runner's episodes' adaptations (the
+:class:`LearnedLoss` is SAVN's learned interaction loss (allenai/savn
+``models/savn.py``, ``models/tcn.py``, with SAVN's parameter names),
+:func:`inner_step` one SGD step of explicit parameters on it, and
+:class:`EpisodeAdaptations` an env runner's episodes' adaptations (the
 parameters in force, the inner steps taken, the open window), one per row.
+SAVN's layout and what differs: docs/navigation.md ("SAVN and Dynamic SAVN").
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ by ``runners/*_val.py`` with ``load_state_dict``):
   ``models/tcn.py``).
 
 BaseModel's layers are the project's navigation model
-(:class:`~dve_rllib.models.encoders.NavigationEncoder` + LSTM + heads in
-:class:`~dve_rllib.models.actor_critic.ActorCriticRLModule`), layer for layer:
+(:class:`~dve_rllib.navigation.module.NavigationEncoder` + LSTM + heads in
+:class:`~dve_rllib.navigation.module.NavigationRLModule`), layer for layer:
 
 ===========================  ==========================================
 SAVN (BaseModel)             project module
@@ -57,7 +57,7 @@ from typing import Any
 
 import torch
 
-#: SAVN's BaseModel keys -> the ActorCriticRLModule's.
+#: SAVN's BaseModel keys -> the NavigationRLModule's.
 BASEMODEL_KEYS: dict[str, str] = {
     "conv1.weight": "_encoder.conv1.weight",
     "conv1.bias": "_encoder.conv1.bias",
@@ -189,7 +189,7 @@ def map_savn_state_dict(
 def load_savn_weights(module: torch.nn.Module, path: str | os.PathLike) -> list[str]:
     """Loads SAVN's ``.dat`` file into ``module``; returns the file's keys that were dropped.
 
-    ``module``: an ActorCriticRLModule for ``nonadaptivea3c_pretrained.dat``,
+    ``module``: a NavigationRLModule for ``nonadaptivea3c_pretrained.dat``,
     a SAVNRLModule for ``savn_pretrained.dat`` (the full learner module: an
     inference-only one has no critic to take ``critic_linear``).
     """

@@ -13,6 +13,7 @@ from torch import nn
 from torch.func import functional_call
 
 from dve_rllib.navigation.savn.adaptation import (
+    EpisodeAdaptations,
     LearnedLoss,
     TemporalConvNet,
     inner_step,
@@ -190,3 +191,25 @@ def test_meta_gradient_matches_finite_differences():
                 leaf.view(-1)[i] += eps
             flat[i] = (values[0] - values[1]) / (2 * eps)
         torch.testing.assert_close(grads[name], numeric, rtol=1e-5, atol=1e-7, msg=name)
+
+
+def test_episode_adaptations_copy_the_weights_and_check_the_step():
+    weight = nn.Parameter(torch.ones(2))
+    adaptations = EpisodeAdaptations()
+    first = adaptations.start(0, {"w": weight})
+    assert first.params["w"] is not weight and torch.equal(first.params["w"], weight)
+    first.next_t = 1
+    assert adaptations.at(0, 1) is first
+    with pytest.raises(RuntimeError, match="row 0 is at episode step 3, but this module last"):
+        adaptations.at(0, 3)
+    with pytest.raises(RuntimeError, match="row 1 is at episode step 2.*at step None"):
+        adaptations.at(1, 2)
+
+    first.window.append((torch.zeros(1), torch.zeros(1)))
+    first.adapted({"w": first.params["w"] * 2})
+    assert first.num_inner_steps == 1 and first.window == [] and first.state is None
+    assert torch.equal(first.params["w"], 2 * weight) and first.params["w"].is_leaf
+
+    adaptations.start(1, {"w": weight})
+    adaptations.keep_rows(1)
+    assert len(adaptations) == 1
