@@ -4,8 +4,8 @@
 PPOConfig + ppo2's loss options, the paper's baseline) with the DVE options of
 :class:`~dve_rllib.algorithms.dve_config.DVEConfigMixin` (all named ``dve_*``,
 set with ``.dve(...)``); everything else is RLlib's own configuration. Its
-default RLModule is :class:`ActorCriticRLModule` (IMPALA CNN-LSTM for frames,
-MLP-LSTM for vectors) and its learner is
+default RLModule is picked per env (:mod:`dve_rllib.models.spec`: IMPALA CNN-LSTM
+for frames, MLP-LSTM for vectors, SAVN's model on NavigationEnv) and its learner is
 :class:`~dve_rllib.algorithms.dve_learners.DVEPPOTorchLearner`.
 
 Three variants, as in the paper (``dve_rllib.variants``):
