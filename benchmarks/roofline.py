@@ -1,7 +1,7 @@
 """The plain-torch upper bound on PPO's training throughput for the ProcGen module.
 
 One PPO iteration of E envs x T steps is timed phase by phase on
-``ActorCriticRLModule`` with ProcGen's spaces, without Ray or RLlib's training
+``ProcGenRLModule`` with ProcGen's spaces, without Ray or RLlib's training
 stack; benchmarks/README.md ("Throughput against its bound") says what each
 phase and each trial times.
 
@@ -113,10 +113,10 @@ def _build_module(model_config: dict[str, Any] | None, dtype: str, seq_len: int)
     import gymnasium as gym
     import numpy as np
 
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.procgen.module import ProcGenRLModule
 
     cfg = {**(model_config or {}), "cnn_compute_dtype": dtype, "max_seq_len": seq_len}
-    return ActorCriticRLModule(
+    return ProcGenRLModule(
         observation_space=gym.spaces.Box(0, 255, OBS_SHAPE, np.uint8),
         action_space=gym.spaces.Discrete(NUM_ACTIONS),
         model_config=cfg,

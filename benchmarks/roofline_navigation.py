@@ -159,10 +159,10 @@ def _navigation_spaces(visual: dict[str, Any]):
 
 
 def _build_navigation_module(setting: dict[str, Any], inference_only: bool = False):
-    from dve_rllib.models.actor_critic import ActorCriticRLModule
+    from dve_rllib.navigation.module import NavigationRLModule
 
     obs_space, action_space = _navigation_spaces(setting["visual"])
-    return ActorCriticRLModule(
+    return NavigationRLModule(
         observation_space=obs_space,
         action_space=action_space,
         model_config=dict(setting["model_config"]),

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-#: SAVN's BaseModel keys -> the ActorCriticRLModule's.
+#: SAVN's BaseModel keys -> the NavigationRLModule's.
 BASEMODEL_KEYS: dict[str, str] = {
     "conv1.weight": "_encoder.conv1.weight",
     "conv1.bias": "_encoder.conv1.bias",
@@ -136,7 +136,7 @@ def map_savn_state_dict(
     if problems:
         kind = "SAVN" if is_savn_state_dict(state) else "BaseModel"
         hint = (
-            " (BaseModel's weights fit an ActorCriticRLModule on SAVN's ResNet features with "
+            " (BaseModel's weights fit a NavigationRLModule on SAVN's ResNet features with "
             "lstm_cell_size 512 and dve_value_head scalar; SAVN's a SAVNRLModule, the same)"
         )
         raise SavnWeightsError(
@@ -148,7 +148,7 @@ def map_savn_state_dict(
 def load_savn_weights(module: torch.nn.Module, path: str | os.PathLike) -> list[str]:
     """Loads SAVN's ``.dat`` file into ``module``; returns the file's keys that were dropped.
 
-    ``module``: an ActorCriticRLModule for ``nonadaptivea3c_pretrained.dat``,
+    ``module``: a NavigationRLModule for ``nonadaptivea3c_pretrained.dat``,
     a SAVNRLModule for ``savn_pretrained.dat`` (the full learner module: an
     inference-only one has no critic to take ``critic_linear``).
     """
