@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from tests.navigation.savn_tiny_data import FakeEnvContext, TinyData, write_tiny_dataset
 
 

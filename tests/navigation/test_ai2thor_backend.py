@@ -16,16 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.navigation.fake_ai2thor import (
-    BLOCKED,
-    FIXTURE,
-    POINTS,
-    SCENE,
-    FakeFactory,
-    frame_of,
-    load_recording,
-    synthetic_recording,
-)
 from gymnasium.utils.env_checker import check_env
 
 from dve_rllib.navigation.backends.ai2thor import backend as ab
@@ -39,6 +29,16 @@ from dve_rllib.navigation.lattice import (
     parse_key,
     shortest_path_length,
     state_key,
+)
+from tests.navigation.fake_ai2thor import (
+    BLOCKED,
+    FIXTURE,
+    POINTS,
+    SCENE,
+    FakeFactory,
+    frame_of,
+    load_recording,
+    synthetic_recording,
 )
 
 A = {name: i for i, name in enumerate(ACTIONS)}

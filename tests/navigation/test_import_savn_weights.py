@@ -14,12 +14,12 @@ import json
 
 import pytest
 import torch
-from tests.navigation.savn.savn_reference import SavnBaseModel, SavnModel, randomized
 
 from dve_rllib.checkpoint.loading import read_checkpoint, verify_checkpoint
 from dve_rllib.navigation.savn.weights import BASEMODEL_KEYS
 from dve_rllib.procgen.evaluate import load_agent
 from tests.cli.in_process import rllib
+from tests.navigation.savn.savn_reference import SavnBaseModel, SavnModel, randomized
 
 VAL_SCENE = "FloorPlan21_physics"  # the tiny dataset's val kitchen
 #: What ``rllib evaluate --split val`` plays on the tiny data (its only val scene).

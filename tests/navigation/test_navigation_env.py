@@ -7,12 +7,12 @@ import warnings
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from tests.navigation.savn_tiny_data import GOALS, TRAIN_SCENES, D
 
 from dve_rllib.navigation import env as nav_env
 from dve_rllib.navigation import task
 from dve_rllib.navigation.env import NavigationEnv, make_navigation_env, partition_scenes
 from dve_rllib.navigation.lattice import ACTIONS, state_key
+from tests.navigation.savn_tiny_data import GOALS, TRAIN_SCENES, D
 
 A = {name: i for i, name in enumerate(ACTIONS)}
 START = state_key(*D, 0, 0)

@@ -12,10 +12,10 @@ import networkx as nx
 import numpy as np
 import pytest
 from networkx.readwrite import json_graph
-from tests.navigation.savn_tiny_data import FRAME_SHAPE, FREE_CELLS, C, D
 
 from dve_rllib.navigation.backends.offline import savn_format
 from dve_rllib.navigation.lattice import state_key
+from tests.navigation.savn_tiny_data import FRAME_SHAPE, FREE_CELLS, C, D
 
 
 def test_files_are_in_savn_format(tiny):

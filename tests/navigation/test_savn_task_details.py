@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.navigation.savn_tiny_data import FREE_CELLS, C, D
 
 from dve_rllib.experiments.env_configs import check_env_config
 from dve_rllib.experiments.errors import ExperimentError
@@ -22,6 +21,7 @@ from dve_rllib.navigation import task
 from dve_rllib.navigation.backends.offline import savn_format
 from dve_rllib.navigation.env import NavigationEnv
 from dve_rllib.navigation.lattice import HORIZONS, state_key
+from tests.navigation.savn_tiny_data import FREE_CELLS, C, D
 
 SCENE = "FloorPlan2_physics"
 DRAWS = 2000

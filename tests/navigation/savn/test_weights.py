@@ -18,7 +18,6 @@ import pytest
 import torch
 import torch.nn.functional as F
 from ray.rllib.core.columns import Columns
-from tests.navigation.savn.savn_reference import SavnBaseModel, SavnModel, randomized
 
 from dve_rllib.navigation.module import NavigationRLModule
 from dve_rllib.navigation.savn.weights import (
@@ -28,6 +27,7 @@ from dve_rllib.navigation.savn.weights import (
     map_savn_state_dict,
     read_savn_state_dict,
 )
+from tests.navigation.savn.savn_reference import SavnBaseModel, SavnModel, randomized
 
 OBS = gym.spaces.Dict(
     {
