@@ -1,20 +1,17 @@
 """Dynamic Value Estimation (DVE) on Ray RLlib.
 
-Importing the package imports neither Ray nor RLlib: the maths
-(``dve_rllib.losses``), the DVE head (``dve_rllib.models.value_heads``), the
-options table (``dve_rllib.options``), the envs and the variants table stay
-plain Python/torch. The RLlib parts load when first used (``from dve_rllib
-import DVEPPOConfig``). Nothing registers on import: :func:`register` is the
-one entry that names ``"DVEPPO"``, ``"DVEIMPALA"``, ``"SAVN"``, ``"procgen"``,
-``"dve_testbed"`` and ``"navigation"`` in Tune's registry, so that a script
-can use those names in Tune or in ``.environment(...)``. The ``rllib``
-command calls it itself before it reads ``run:`` and ``env:`` of an
-experiment file.
+:func:`register` names the algorithms and envs in Tune's registry; the algorithm
+classes and configs load on first use (``from dve_rllib import DVEPPOConfig``).
+Importing the package imports neither Ray nor RLlib.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+# Ray, RLlib and the domains are imported inside the functions below, so that
+# importing the package stays Ray-free; rllib_private itself imports no Ray.
+from dve_rllib import rllib_private
 
 __all__ = [
     "DVEIMPALA",
@@ -33,15 +30,11 @@ __version__ = "0.1.0"
 def register() -> None:
     """Registers the envs and algorithms with Ray Tune's registry, for this driver process.
 
-    Names: envs ``"procgen"``, ``"dve_testbed"`` and ``"navigation"``,
-    algorithms ``"DVEPPO"``, ``"DVEIMPALA"`` and ``"SAVN"``. Call it once in the driver
-    before Tune or RLlib resolve those names (idempotent, cheap); Ray ships the
-    registry to the env runners and learners of the job. Tune keeps its
-    registry per Ray job, so the names are registered again after every later
-    ``ray.init`` of this process (a new job, e.g. after ``ray.shutdown()``).
+    Names: envs ``"procgen"``, ``"dve_testbed"`` and ``"navigation"``, algorithms
+    ``"DVEPPO"``, ``"DVEIMPALA"`` and ``"SAVN"``. Call it once in the driver before
+    Tune or RLlib resolve those names (idempotent). Tune keeps its registry per Ray
+    job, so the names are registered again after every later ``ray.init``.
     """
-    from dve_rllib import rllib_private
-
     _register_names()
     rllib_private.run_after_each_ray_init(_register_names_for_this_job)
 
@@ -52,6 +45,7 @@ def _register_names() -> None:
     from dve_rllib.algorithms.dve_impala import DVEIMPALA
     from dve_rllib.algorithms.dve_ppo import DVEPPO
     from dve_rllib.navigation.savn.algorithm import SAVN
+
     register_envs()
     register_trainable("DVEPPO", DVEPPO)
     register_trainable("DVEIMPALA", DVEIMPALA)
@@ -77,14 +71,11 @@ def register_envs() -> None:
 
 
 def _register_names_for_this_job() -> None:
-    from dve_rllib import rllib_private
-
     rllib_private.key_tune_registry_by_this_job()
     _register_names()
 
 
 def __getattr__(name: str) -> Any:
-    # The algorithm imports RLlib; load it only when asked for.
     if name in ("SAVN", "SAVNConfig"):
         from dve_rllib.navigation.savn import algorithm
 

@@ -1,18 +1,8 @@
-"""Confusion, contribution and the confusion-contribution loss L_CC (paper sec. 4.2).
+"""Confusion, contribution and the confusion-contribution loss L_CC (paper sec. 4.2), plain torch.
 
-Plain torch, no RLlib: every function takes the attention weights ``alpha`` of
-shape ``[B, T, N_b]`` (softmax over the last axis) and, where a trajectory is
-involved, a bool ``mask`` of shape ``[B, T]`` that marks the valid (unpadded)
-steps. One row of the batch is one trajectory segment of one episode, the way
-RLlib lays out a zero-padded sequence batch for a recurrent module.
-
-    delta(s_t)  = 1 / (N_b * sum_i alpha_i(s_t)^2)                 in [1/N_b, 1]
-    rho_i(tau)  = (1/T) * sum_t delta(s_t) * alpha_i(s_t)
-    L_CC        = k1 * E_t[log delta(s_t)] + k2 * E_tau[log sum_i rho_i(tau)^2]
-
-Minimising the first term sharpens each step's attention (sparsity); the
-second term rewards trajectories whose contribution is spread evenly over the
-heads, so that sparsity does not collapse onto a single head.
+``alpha`` is the attention, ``[B, T, N_b]`` (softmax over the last axis); ``mask``,
+``[B, T]`` bool, marks the valid steps of each row (one trajectory segment of a
+zero-padded recurrent batch). docs/model.md gives the formulas.
 """
 
 from __future__ import annotations
@@ -33,8 +23,7 @@ __all__ = [
 def log_confusion(alpha: torch.Tensor) -> torch.Tensor:
     """log delta = -log(N_b) - log(sum_i alpha_i^2), shape ``alpha.shape[:-1]``.
 
-    Computed in log form because ``sum_i alpha_i^2 >= 1/N_b`` keeps it finite
-    for any softmax output, including one-hot attention.
+    Finite for any softmax output (``sum_i alpha_i^2 >= 1/N_b``), one-hot included.
     """
     num_heads = alpha.shape[-1]
     return -math.log(num_heads) - torch.log(alpha.square().sum(dim=-1))
@@ -72,8 +61,7 @@ def confusion_contribution_loss(
     """L_CC = k1 * mean_valid(log delta) + k2 * mean_rows(log sum_i rho_i^2), a scalar.
 
     The first mean runs over the valid steps, the second over the rows with at
-    least one valid step. Without any valid step the loss is 0 (and so are its
-    gradients) rather than NaN, so a degenerate minibatch cannot poison training.
+    least one valid step; without any valid step the loss is 0, not NaN.
     """
     _check_mask(alpha, mask)
     mask_f = mask.to(alpha.dtype)

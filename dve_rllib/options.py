@@ -1,14 +1,8 @@
-"""The options' choices and defaults, in one table, and ``resolve_options``, which applies them.
+"""Every option's choices and defaults, and ``resolve_options``, which applies them.
 
-Plain Python and numpy: no Ray, no torch.
-
-The configs (:class:`~dve_rllib.algorithms.ppo2.PPO2Config`, the DVE configs),
-the RLModule (:func:`~dve_rllib.models.actor_critic.resolve_model_config`), the
-L_CC schedule and the variants table all read their choices and defaults from
-here. Each option has one name: the setter argument, the config attribute and
-the YAML key (``.dve(dve_num_heads=3)``, ``config.dve_num_heads``,
-``dve_num_heads: 3``); where the RLModule reads an option, its model_config
-key is that name too. docs/options.md lists them with their paper symbols.
+Each option has one name: the setter argument, the config attribute, the YAML key
+and, where the RLModule reads it, the model_config key. docs/options.md lists them
+with their paper symbols. Plain Python and numpy: no Ray, no torch.
 """
 
 from __future__ import annotations

@@ -1,28 +1,15 @@
-"""The parts of the PPO loss where OpenAI baselines' ppo2 and RLlib differ (plain torch).
+"""ppo2's value clipping, advantage normalisation and clipped surrogate (plain torch).
 
-The paper's baseline is Cobbe et al. (2019)'s PPO, which is baselines' ppo2.
-Two of its loss details differ from RLlib's PPO:
-
-* **Value clipping.** ppo2 limits how far the new value may move from the
-  rollout's value prediction V_old:
-
-      V_clip = V_old + clip(V - V_old, -eps, eps)
-      L_V    = max((V - R)^2, (V_clip - R)^2)
-
-  RLlib instead clamps the squared error, ``clamp((V - R)^2, 0, c)``: a sample
-  whose error exceeds sqrt(c) then gives the critic no gradient at all.
-* **Advantage normalisation.** ppo2 standardises the advantages of each
-  minibatch; RLlib standardises them once over the whole train batch.
-
-Every function is elementwise over any batch shape (``[B]`` or ``[B, T]``);
-masks are bool tensors of the same shape marking valid (unpadded) steps.
+Where OpenAI baselines' ppo2 and RLlib's PPO differ: docs/ppo2.md. Every function
+is elementwise over any batch shape; masks are bool tensors of the same shape
+marking the valid (unpadded) steps.
 """
 
 from __future__ import annotations
 
 import torch
 
-# The choices live with the other options' (one table); re-exported for the loss's readers.
+# The choices are defined with the other options; re-exported for the loss's readers.
 from dve_rllib.options import ADVANTAGE_NORMALIZATION, VALUE_CLIPPING
 
 __all__ = [

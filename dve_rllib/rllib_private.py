@@ -1,17 +1,10 @@
-"""The private RLlib (and Ray) names the project uses, in one place, with what each is for.
+"""The private RLlib (and Ray) names the project uses, with what each is for.
 
-Where RLlib has a public API the project uses it; the names below have none
-(checked on RLlib 2.60.1, the version in ``RLLIB_VERSION_CHECKED``). Code that
-reads a private attribute or constant goes through the accessor functions of
-this module; code that overrides a private hook says so in a comment and is
-listed in :data:`PRIVATE_NAMES`. ``tests/test_rllib_private.py`` checks every
-entry against the installed RLlib (the hook exists on the class with the
-parameters the override uses, the attribute is still set, the constant still
-importable) and names the entry that moved, so an RLlib upgrade fails there
-first, not in a training run.
-
-Adding a name: one :class:`PrivateName` entry (and an accessor, for a read),
-in the format of the others.
+:data:`PRIVATE_NAMES` lists them (the names with no public API, checked on
+``RLLIB_VERSION_CHECKED``); the functions below are the accessors of the private
+reads. ``tests/test_rllib_private.py`` checks every entry against the installed
+RLlib. Adding a name: one :class:`PrivateName` entry (and an accessor, for a read);
+an override of a private hook says so in a comment.
 """
 
 from __future__ import annotations
@@ -173,6 +166,7 @@ PRIVATE_NAMES: tuple[PrivateName, ...] = (
 
 
 # --- accessors of the private reads -------------------------------------------------
+# Ray is imported inside them: the package root imports this module and stays Ray-free.
 
 
 def learner_connector(learner: Any) -> Any:

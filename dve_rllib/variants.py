@@ -1,9 +1,7 @@
-"""The paper's variants and constants: one table, read by every part that needs them.
+"""The paper's variants (PPO, DVE, Sparse DVE), its game classes and its constants.
 
-The tuned-example generator, the testbed study, ``rllib results`` (which
-reads the variant back from a run's config) and the tests all take the PPO /
-DVE / Sparse DVE variants, the game classes and the paper's numbers from
-here. Plain Python: importing this module imports neither Ray nor torch.
+Data and small functions, read by the tuned-example generator, the testbed study
+and ``rllib results``. Plain Python: no Ray, no torch.
 """
 
 from __future__ import annotations
@@ -22,9 +20,8 @@ PAPER_GAMES = CLASS_1_GAMES + CLASS_2_GAMES
 
 #: 4 workers x 50M env steps each.
 PAPER_TOTAL_ENV_STEPS = 200_000_000
-#: Class-2 pre-training, "50M timesteps (per worker)". Each worker trains 50M
-#: steps in all, so read per worker that phase would be the whole run and L_CC
-#: would never act; it is read as 50M env steps counted over all workers.
+#: Class-2 pre-training, "50M timesteps (per worker)", read as env steps over all
+#: workers (README.md, "Tuned examples").
 CLASS_2_PRETRAIN_ENV_STEPS = 50_000_000
 #: Class 1's L_CC trigger at the paper's scale: the plateau rule over 5M-step
 #: windows of the mean episode length (3 flat iterations in a row), and not
@@ -64,10 +61,7 @@ PAPER_PPO: dict[str, Any] = {
     "reward_clip": 10.0,
 }
 #: SAVN's A3C (Wortsman et al. 2019; the paper's navigation baseline) where it
-#: maps onto DVEIMPALAConfig keys. V-trace has no lambda: its targets are
-#: lambda = 1 returns, SAVN's tau 1.0. Both losses are 0.5 * (V - target)^2
-#: weighted by 0.5. SAVN's optimiser (shared Adam with amsgrad, one copy per
-#: worker process) has no IMPALA counterpart; the learner's Adam stands in.
+#: maps onto DVEIMPALAConfig keys (docs/navigation.md, "DVEIMPALA").
 SAVN_A3C: dict[str, Any] = {
     "lr": 1.0e-4,
     "gamma": 0.99,
@@ -120,13 +114,8 @@ def class_cc_schedule(game: str | None) -> dict[str, Any]:
     """The L_CC schedule of Sparse DVE for a game, as ``.dve()`` options (``dve_cc_*``).
 
     Class 2 waits for the DVE pre-training phase (the paper's fixed step
-    count). Class 1, where the paper applies L_CC from the start, waits for
-    the plateau of the mean episode length instead, and so does any other
-    game (including ``None``: no game): L_CC from the first update lost the
-    policy on CoinRun (returns 2.3 and 0.0 against 4.5-5.1 with a DVE phase
-    first, 2 seeds) and on the multi-scene testbed (3 of 3 seeds), while the
-    plateau trigger learned as well as DVE (docs/ppo2.md, "The L_CC schedule
-    of class-1 games").
+    count); class 1, any other game and ``None`` wait for the plateau of the
+    mean episode length (why: docs/ppo2.md, "The L_CC schedule of class-1 games").
     """
     if game is not None and game_class(game) == 2:
         return {

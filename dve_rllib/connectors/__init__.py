@@ -1,18 +1,6 @@
-"""RLlib connector pieces of the project: ppo2's reward normalisation, GAE with V_old, padding.
+"""RLlib connector pieces: ppo2's reward normalisation, GAE that keeps V_old, observation padding.
 
-* :class:`NormalizeRewards` (env runner, env-to-module): VecNormalize's reward
-  scaling, computed step by step as the env runner samples and recorded in
-  each episode; the raw rewards stay in the episode for every reported return.
-* :class:`UseNormalizedRewards` (learner, first piece): trains on the recorded
-  normalised rewards.
-* :class:`GAEWithValuePredictions` (learner, in place of RLlib's
-  ``GeneralAdvantageEstimation``): the same advantages and value targets, and
-  the value predictions V_old kept in the batch for ppo2's value clipping.
-* :class:`GAEFromRolloutValues` (learner, DVEPPO's default): the same, on the
-  values the env runners computed while sampling (no value pass).
-* :class:`SetAsideObservations` and :class:`PutBackObservations` (learner,
-  around RLlib's zero padding, every DVE algorithm): a recurrent batch's
-  observations skip RLlib's two copies of the padding; the batch is the same.
+Where each piece runs in the pipelines: docs/ppo2.md and docs/model.md.
 """
 
 from dve_rllib.connectors.gae import GAEFromRolloutValues, GAEWithValuePredictions

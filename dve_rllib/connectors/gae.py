@@ -1,30 +1,11 @@
-"""GAE that keeps the value predictions, and GAE on the values the rollout already computed.
+"""GAE that keeps the value predictions V_old, and GAE on the values the rollout computed.
 
-RLlib's ``GeneralAdvantageEstimation`` computes the value of every step of the
-batch (the rollout's weights: PPO updates the learner only after the
-connector ran), uses them for GAE and then drops them. ppo2's value clipping
-needs exactly those values as V_old, so :class:`GAEWithValuePredictions`
-computes the same advantages and value targets (RLlib's own
-``compute_value_targets``, the same standardisation and zero-padding) and
-also puts ``Columns.VF_PREDS`` in the batch, padded like the targets.
-
-That value pass is a second forward of the CNN over every frame of the train
-batch, measured at half the cost of a learner epoch. The env runners' module
-already ran the same network on the same frames with the same weights, so
-:class:`GAEFromRolloutValues` takes V(s_t) from the episodes (the module's
-``Columns.VF_PREDS`` output, kept in ``extra_model_outputs``) and runs the
-network only on each chunk's last observation (the bootstrap value V(s_T),
-one frame per chunk) with the state after the chunk's last step. Everything
-else is RLlib's computation, so advantages and targets equal RLlib's GAE on
-the same batch to float tolerance (tested: episodes that end, truncate and
-continue across chunks, with and without the LSTM).
-
-Layout, as RLlib's pipeline leaves it here: ``AddOneTsToEpisodesAndTruncate``
-has appended a phantom step to every episode chunk (loss mask False) whose
-observation is the chunk's last one, s_T, and whose state_in is the state
-after the last real step. RLlib's value there is V(s_T): the bootstrap value
-for a truncated or continuing chunk, ignored by ``compute_value_targets`` for
-a terminated one (but, as in RLlib, part of the advantage standardisation).
+Both give the advantages and value targets of RLlib's ``GeneralAdvantageEstimation``
+(its ``compute_value_targets``, standardisation and zero-padding) and leave
+``Columns.VF_PREDS`` in the batch for ppo2's value clipping. RLlib's
+``AddOneTsToEpisodesAndTruncate`` has appended a phantom step to every episode
+chunk (loss mask False): its observation is s_T, its state the one after the last
+real step, its value the bootstrap value V(s_T).
 """
 
 from __future__ import annotations
@@ -116,8 +97,7 @@ class GAEWithValuePredictions(GeneralAdvantageEstimation):
     def values(self, module, module_batch, episodes, unpad) -> tuple[np.ndarray, Any]:
         """V of every step of ``episodes`` (phantom steps included), flat, and the device.
 
-        Here: one value pass of the module over the batch (run in row chunks
-        by the module, see ``ActorCriticRLModule.compute_values``).
+        Here: one value pass of the module over the batch (``compute_values``).
         """
         values_padded = module.compute_values(module_batch)
         return unpad(values_padded), values_padded.device
@@ -126,12 +106,9 @@ class GAEWithValuePredictions(GeneralAdvantageEstimation):
 class GAEFromRolloutValues(GAEWithValuePredictions):
     """:class:`GAEWithValuePredictions` on the env runners' V(s_t): no value pass over the batch.
 
-    Needs episodes sampled by a module whose ``forward_exploration`` returns
-    ``Columns.VF_PREDS`` (``ActorCriticRLModule`` with
-    ``model_config["values_from_rollout"]``, which PPO2Config's (and
-    DVEPPOConfig's) ``values_from_rollout=True`` sets). Only the bootstrap values, one per
-    episode chunk, run through the learner's module (same weights as the
-    rollout's in PPO).
+    Needs episodes sampled with ``model_config["values_from_rollout"]`` (the
+    module's ``Columns.VF_PREDS`` in ``extra_model_outputs``). Only the bootstrap
+    value of each episode chunk runs through the learner's module.
     """
 
     @override(GAEWithValuePredictions)

@@ -1,29 +1,10 @@
 """Zero-padding of a recurrent train batch's observations without copying the padding.
 
-RLlib's learner pipeline cuts every episode chunk into rows of
-``max_seq_len`` steps and zero-pads the last row of each
-(``AddTimeDimToBatchAndZeroPad``), then stacks the rows
-(``BatchIndividualItems``). Every observation is copied twice, the padding
-included. With short episodes most of a row is padding: on SAVN's task a
-train batch of 400 env steps became 72 rows of 50 steps, and its 512x7x7
-float features 361 MB, of which 87% zeros, built in 1.4 s per update
-(profiled; benchmarks/README.md, "Navigation against its bound"), while
-the module reads only the valid steps (the encoder skips padded slots).
-
-The two pieces here take the observations out of that path and put them
-back after batching:
-
-* :class:`SetAsideObservations` (before ``AddTimeDimToBatchAndZeroPad``)
-  replaces each observation leaf by the 1-based index of its step in a
-  stash kept in ``shared_data``; RLlib pads and stacks the indices (padding
-  is index 0).
-* :class:`PutBackObservations` (after ``BatchIndividualItems``) builds each
-  leaf's [B, T, ...] array as ``np.zeros`` (untouched pages stay unallocated
-  on Linux) and writes the valid steps into it through the indices.
-
-The batch the module sees is the same array, element for element, as
-RLlib's (tested); the stash is in episode order and the indices travel with
-the rows, so RLlib's row order needs no assumption here.
+:class:`SetAsideObservations` (before RLlib's ``AddTimeDimToBatchAndZeroPad``)
+moves each observation to a stash in ``shared_data`` and leaves its 1-based step
+index in the batch (padding is index 0); :class:`PutBackObservations` (after
+``BatchIndividualItems``) writes the valid steps into a ``np.zeros`` [B, T, ...]
+array through those indices. The batch equals RLlib's (docs/model.md).
 """
 
 from __future__ import annotations

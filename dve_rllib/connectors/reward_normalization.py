@@ -1,31 +1,9 @@
 """Reward normalisation as OpenAI baselines' ``VecNormalize(ob=False, ret=True)`` does it.
 
-Per env, a running discounted return ``ret = gamma * ret + r`` (reset when an
-episode ends); one running variance of those returns over all envs, updated
-with every step's returns; each reward divided by ``sqrt(var + 1e-8)`` and
-clipped to ``[-clip, clip]``. The mean is not subtracted.
-
-Where it runs, and why there:
-
-* The statistics must follow each env step by step across rollout chunks, so
-  they live on the env runners, in an env-to-module connector piece
-  (:class:`NormalizeRewards`), like RLlib's ``MeanStdFilter`` for
-  observations. The normalised reward of each step is recorded in the
-  episode's ``custom_data``; the episode's own rewards stay raw, so every
-  reported return and the navigation efficiency are the game's.
-* Several env runners: each one's updates since the last sync (its *delta*)
-  are merged by RLlib's ``merge_env_runner_states`` after every training
-  iteration into one set of statistics (the parallel variance formula, so the
-  result is the statistics of all samples), which is broadcast back to all
-  env runners. The merged state is part of the local env runner's state and so
-  of every algorithm checkpoint, and is restored with it.
-* Several learners need nothing: the normalised rewards travel with the
-  episodes, and :class:`UseNormalizedRewards`, the first piece of each
-  learner's connector pipeline, writes them into the episodes it trains on.
-
-One difference from baselines: between two syncs, each env runner scales
-with the merged statistics plus its own updates, not with every env runner's
-(baselines has one process). With one env runner it is exact.
+:class:`NormalizeRewards` (env runners) scales each reward by the running std of
+the discounted returns and records it in the episode; :class:`UseNormalizedRewards`
+(first learner piece) trains on the recorded rewards. Where they run, and how
+several env runners merge their statistics: docs/ppo2.md.
 """
 
 from __future__ import annotations
