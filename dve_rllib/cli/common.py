@@ -16,9 +16,21 @@ from pathlib import Path
 from typing import Any
 
 from dve_rllib.analysis.errors import AnalysisError
+from dve_rllib.checkpoint.loading import verify_checkpoint
 from dve_rllib.experiments import ExperimentError
 from dve_rllib.experiments.console import print_error as print_error  # the library's lines
 from dve_rllib.experiments.console import print_warning as print_warning
+from dve_rllib.local_ray.head import (
+    AUTH_MODE,
+    AUTH_MODES,
+    LOOPBACK,
+    is_loopback_address,
+    joining_authentication,
+    loopback_environment,
+    token_authentication,
+)
+
+# Ray is imported inside init_ray only: building the parser must not import it.
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -64,13 +76,6 @@ def prepare_ray(args: argparse.Namespace) -> None:
     loopback address, gets the loopback environment: otherwise a local node
     binds to the machine's network address.
     """
-    from dve_rllib.local_ray.head import (
-        AUTH_MODE,
-        AUTH_MODES,
-        is_loopback_address,
-        loopback_environment,
-    )
-
     mode = os.environ.get(AUTH_MODE)
     if mode is not None and mode.strip().lower() not in AUTH_MODES:
         raise UsageError(
@@ -233,16 +238,11 @@ def _env_flag(name: str) -> bool:
 def init_ray(args: argparse.Namespace, **init_kwargs: Any) -> None:
     """Joins the cluster at --ray-address, or starts a new local Ray instance on 127.0.0.1.
 
-    ``address="local"`` matters: a plain ``ray.init()`` silently joins any
-    cluster that ``ray start`` left running on this machine (someone else's).
-    Token authentication: a new local instance always uses it (unless the
-    user typed RAY_AUTH_MODE=disabled); a driver joining by address uses the
-    token it has (RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH or ~/.ray/auth_token)
-    unless RAY_AUTH_MODE says otherwise. See ``dve_rllib.local_ray.head``.
+    ``address="local"``: a plain ``ray.init()`` would silently join any cluster
+    that ``ray start`` left running on this machine. The token settings are
+    ``dve_rllib.local_ray.head``'s (docs/cli.md).
     """
     import ray
-
-    from dve_rllib.local_ray.head import LOOPBACK, joining_authentication, token_authentication
 
     if args.ray_address is not None:
         joining_authentication()
@@ -313,8 +313,6 @@ def add_trust_checkpoint(parser: argparse.ArgumentParser, what: str = "the check
 
 def verified_checkpoints(paths: list[Path], trust: bool) -> None:
     """Verifies each checkpoint before anything in it is unpickled; warnings if trusted."""
-    from dve_rllib.checkpoint.loading import verify_checkpoint
-
     for path in paths:
         for problem in verify_checkpoint(path, trust=trust):
             print_warning(f"{problem} (loading it anyway: --trust-checkpoint)")

@@ -1,12 +1,4 @@
-"""``rllib example list|get|run|generate``: the tuned experiment files shipped with dve_rllib.
-
-``list`` names them with the title of each (its first comment line),
-``get NAME`` prints one (or writes it with ``--out``, to edit and run with
-``rllib train file``), ``run NAME`` trains it as ``rllib train file`` would,
-taking the same options. ``generate`` rewrites them from their one table of
-settings (``dve_rllib/tuned_examples/generate.py``), for maintainers;
-``generate --check`` only reports stale files (exit 1).
-"""
+"""``rllib example list|get|run|generate``: the tuned experiment files shipped with dve_rllib."""
 
 from __future__ import annotations
 
@@ -17,13 +9,27 @@ from pathlib import Path
 from dve_rllib.cli import train
 from dve_rllib.cli.common import EXIT_FAILED, EXIT_OK, UsageError
 from dve_rllib.experiments import files as experiment  # load_yaml
+from dve_rllib.tuned_examples import example_names, example_path
+
+# The generator is imported by its command only: it loads gymnasium, which --help does not need.
+
+DESCRIPTION = """\
+``rllib example list|get|run|generate``: the tuned experiment files shipped with dve_rllib.
+
+``list`` names them with the title of each (its first comment line),
+``get NAME`` prints one (or writes it with ``--out``, to edit and run with
+``rllib train file``), ``run NAME`` trains it as ``rllib train file`` would,
+taking the same options. ``generate`` rewrites them from their one table of
+settings (``dve_rllib/tuned_examples/generate.py``), for maintainers;
+``generate --check`` only reports stale files (exit 1).
+"""
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     example = commands.add_parser(
         "example",
         help="list, print, run or regenerate the tuned examples: rllib example list|get|run",
-        description=__doc__,
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     actions = example.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -69,8 +75,6 @@ def example_title(path: Path) -> str:
 
 
 def list_examples(args: argparse.Namespace) -> int:
-    from dve_rllib.tuned_examples import example_names, example_path
-
     names = example_names()
     width = max(map(len, names))
     for name in names:
@@ -118,8 +122,6 @@ def generate_examples(args: argparse.Namespace) -> int:
 
 
 def _example_path(name: str) -> Path:
-    from dve_rllib.tuned_examples import example_path
-
     try:
         return example_path(name)
     except KeyError as err:

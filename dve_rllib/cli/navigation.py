@@ -1,14 +1,4 @@
-"""``rllib navigation export-miniworld|time-miniworld|import-savn-weights``: SAVN's task from a shell.
-
-``export-miniworld --out DIR --scenes ...`` writes MiniWorld scenes in SAVN's
-offline format (``dve_rllib.navigation.backends.miniworld.export``), so that
-the "savn_offline" backend, or SAVN's own code, reads them as it reads
-SAVN's data. ``time-miniworld`` times building one scene and rendering
-all its frames. ``import-savn-weights WEIGHTS --out DIR`` writes SAVN's
-published agents as checkpoints that ``rllib evaluate`` reads
-(``dve_rllib.navigation.savn.pretrained``). The parser imports neither Ray nor
-MiniWorld.
-"""
+"""``rllib navigation``: MiniWorld scenes in SAVN's format, their timing, SAVN's agents."""
 
 from __future__ import annotations
 
@@ -19,6 +9,24 @@ import time
 from pathlib import Path
 
 from dve_rllib.cli import common
+from dve_rllib.experiments import console as output
+from dve_rllib.experiments.files import parse_json_option
+
+# MiniWorld's backend and SAVN's weights (torch) are imported by the commands that use them,
+# so that building the parser stays fast.
+
+DESCRIPTION = """\
+``rllib navigation export-miniworld|time-miniworld|import-savn-weights``: SAVN's task from a shell.
+
+``export-miniworld --out DIR --scenes ...`` writes MiniWorld scenes in SAVN's
+offline format (``dve_rllib.navigation.backends.miniworld.export``), so that
+the "savn_offline" backend, or SAVN's own code, reads them as it reads
+SAVN's data. ``time-miniworld`` times building one scene and rendering
+all its frames. ``import-savn-weights WEIGHTS --out DIR`` writes SAVN's
+published agents as checkpoints that ``rllib evaluate`` reads
+(``dve_rllib.navigation.savn.pretrained``). The parser imports neither Ray nor
+MiniWorld.
+"""
 
 EXPORT_DESCRIPTION = """\
 Write MiniWorld scenes in SAVN's offline format, one folder per scene under
@@ -68,7 +76,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "navigation",
         help="SAVN's navigation task: rllib navigation "
         "export-miniworld|time-miniworld|import-savn-weights",
-        description=__doc__,
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     actions = navigation.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -238,8 +246,6 @@ def time_miniworld(args: argparse.Namespace) -> int:
 
 
 def import_savn_weights(args: argparse.Namespace) -> int:
-    from dve_rllib.experiments import console as output
-    from dve_rllib.experiments.files import parse_json_option
     from dve_rllib.navigation.savn.pretrained import import_savn_weights as write_checkpoint
     from dve_rllib.navigation.savn.weights import SavnWeightsError
 

@@ -8,6 +8,8 @@ from typing import Any
 
 from dve_rllib.cli import common
 
+# analysis.results is imported inside run only: it loads pandas, which --help does not need.
+
 DEFAULT_LAST_K = 3  # = dve_rllib.analysis.results.DEFAULT_LAST_K, without importing pandas
 
 DESCRIPTION = """\

@@ -1,16 +1,6 @@
 """``rllib train``: run classic RLlib experiment YAML files (or one algorithm on one env) with Tune.
 
-The parser, its usage text and the flags; the work is
-:mod:`dve_rllib.experiments`. Everything that can be checked is checked
-before Ray starts: bad input exits with status 2 and one message, and
-neither starts Ray nor creates a directory. A trial failure (say, an env
-that rejects its env_config) exits with status 1 and shows the root cause.
-At the end each experiment's trials are summed up: the final training and
-evaluation episode returns, lengths and navigation efficiency, where the
-logs and the checkpoint are, and the commands to run next.
-
-Ray and Tune are imported inside the functions that need them, so building
-the parser imports neither.
+The parser, its usage text and the flags; the work is :mod:`dve_rllib.experiments`.
 """
 
 from __future__ import annotations
@@ -36,6 +26,8 @@ from dve_rllib.cli.common import (
 from dve_rllib.experiments import console as output
 from dve_rllib.experiments import report, runner
 from dve_rllib.experiments.files import load_yaml, parse_json_option
+
+# Ray is imported inside train_experiments only: building the parser must not import it.
 
 #: The source named in messages about an experiment given by --algo/--env.
 COMMAND_LINE = "command line"

@@ -1,19 +1,8 @@
-"""A Ray head on this machine that listens on 127.0.0.1 only.
+"""A Ray head on this machine that listens on 127.0.0.1 only, with token authentication.
 
-Ray binds to the machine's network address by default, even for a local
-``ray.init()``. ``ray start --head --node-ip-address=127.0.0.1`` keeps every
-Ray port on loopback, but only with RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 in
-the environment (without it the address flag is ignored). Used by the tests,
-the benchmarks and the ``rllib`` CLI.
-
-Token authentication is on for every head started here, and for its
-drivers: RAY_AUTH_MODE=token in this process and the processes it starts,
-with the token of RAY_AUTH_TOKEN or RAY_AUTH_TOKEN_PATH if the user set one,
-else ~/.ray/auth_token (created, owner-only, if missing; the file that
-``ray get-auth-token --generate`` writes). Bound to 127.0.0.1, a head is
-still reachable by every local user of a shared machine, and a Ray head
-runs whatever code a connected driver sends. ``RAY_AUTH_MODE=disabled``,
-typed by the user, is the only way to turn it off.
+The loopback environment, the token settings of heads and drivers, and starting and
+stopping a head; used by the tests, the benchmarks and the ``rllib`` CLI. It imports
+no Ray. Why and how: docs/scaling.md, "Running on a Ray cluster".
 """
 
 from __future__ import annotations
@@ -38,13 +27,10 @@ _HEAD_TAG = "DVE_RLLIB_RAY_HEAD"
 def loopback_environment() -> None:
     """Makes this process and the ones it starts keep Ray on 127.0.0.1.
 
-    The variable is inherited by every process started afterwards (``ray
-    start``, workers). Ray reads it into ``ray_constants.ENABLE_RAY_CLUSTER``
-    once, at import; in a process that imported Ray already (importing
-    dve_rllib does) a driver would still turn "127.0.0.1:PORT" into the
-    machine's network address when it connects, so the constant is updated
-    too. Call it only in processes meant for a local loopback cluster: a
-    driver of a multi-node cluster needs its real address.
+    Sets RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 (inherited by ``ray start`` and the
+    workers) and, if Ray is imported already, the constant Ray read it into. Only
+    for processes meant for a local loopback cluster: a multi-node driver needs
+    its real address.
     """
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     # Nothing leaves the machine: no usage statistics either.
@@ -69,15 +55,10 @@ def default_token_path() -> Path:
 def token_authentication(token_path: Path | None = None) -> str:
     """Turns on Ray's token authentication for this process and what it starts; returns the mode.
 
-    ``RAY_AUTH_MODE=disabled`` in the environment is the user's opt-out and
-    is kept ("disabled" is returned). Otherwise the mode becomes "token" and
-    a token is made available: the user's RAY_AUTH_TOKEN or
-    RAY_AUTH_TOKEN_PATH if set; else ``token_path`` if given (the tests use
-    a private file per session), else ~/.ray/auth_token; a missing file is
-    created with a new random token (Ray's format: 64 hex digits, mode
-    0600). Ray reads the mode and the token when it is imported, so in a
-    process that imported it already its cached settings are refreshed, as
-    ``ray.init`` itself does when it turns token auth on.
+    ``RAY_AUTH_MODE=disabled`` in the environment is the user's opt-out and is
+    kept. Otherwise the token is the user's RAY_AUTH_TOKEN or RAY_AUTH_TOKEN_PATH,
+    else ``token_path`` if given, else ~/.ray/auth_token, created (owner-only) if
+    missing. Ray's cached settings are refreshed if Ray is imported already.
     """
     mode = os.environ.get(AUTH_MODE, "token").strip().lower()
     if mode == "disabled":
@@ -190,7 +171,7 @@ class LocalHead:
 
 
 def start_local_head(num_cpus: int = 2, port: int | None = None, num_gpus: int = 0) -> LocalHead:
-    """Starts a Ray head with ``num_cpus`` CPUs and ``num_gpus`` GPUs (default none), bound to 127.0.0.1."""
+    """Starts a Ray head with ``num_cpus`` CPUs and ``num_gpus`` GPUs, bound to 127.0.0.1."""
     loopback_environment()
     port = port or free_port()
     # A private temp dir (short: unix socket paths under it must stay below
