@@ -1,9 +1,7 @@
 """The tuned examples: experiment YAMLs shipped with the package.
 
-``rllib example list`` / ``rllib example get NAME`` read them from here, so
-a wheel install has them too; in a source checkout the top-level
-``tuned_examples/`` is this folder. ``rllib example generate`` writes the
-files from one table of settings (``generate.py``, on ``dve_rllib.variants``).
+``rllib example list`` / ``rllib example get NAME`` read them from here (package
+data, so a wheel install has them too); ``generate.py`` writes them.
 """
 
 from __future__ import annotations

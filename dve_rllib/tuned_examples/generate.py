@@ -1,23 +1,17 @@
-"""The tuned example YAMLs of this folder, from one table of settings.
+"""The generator of this folder's tuned example YAMLs: each file's settings and comments.
 
-    rllib example generate          # rewrite the files
-    rllib example generate --check  # exit 1 if a file is stale (the tests check the same)
-
-The paper's setting (sec. 6, Cobbe et al. 2019 hyperparameters) is written
-once here; each game gets three files: ``<game>_ppo.yaml`` (CNN-LSTM PPO
-baseline), ``<game>_dve.yaml`` (DVE, no L_CC) and ``<game>_sparse_dve.yaml``
-(DVE + L_CC with the game's class schedule).
+``rllib example generate`` rewrites the files, ``--check`` exits 1 if one is stale.
+Each ProcGen game gets ``<game>_ppo.yaml``, ``<game>_dve.yaml`` and
+``<game>_sparse_dve.yaml``, on the paper's constants in :mod:`dve_rllib.variants`.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import yaml
 
-# The paper's games, variants and constants come from the one table in
-# dve_rllib/variants.py (also read by the testbed study, `rllib results` and
-# the tests).
 # SAVN's step limit of a training episode (its --max-episode-length).
 from dve_rllib.navigation.task import TRAIN_MAX_EPISODE_STEPS
 from dve_rllib.options import SAVN_DEFAULTS
@@ -163,7 +157,7 @@ def short_example() -> tuple[str, dict]:
                 **PAPER_PPO,
                 "num_epochs": 1,  # 3 in the paper; 1 keeps this run to minutes
                 "model_config": {"max_seq_len": 32},
-                # Class 1's plateau trigger scaled to 40k steps (as measured in
+                # Class 1's plateau trigger scaled to 40k steps (as in
                 # benchmarks/ppo2_procgen.py): 8k-step windows, not before 16k.
                 **dve_options(
                     "sparse_dve",
@@ -600,8 +594,6 @@ NAVIGATION_TABLE_HEADER = """\
 
 
 def _json(value: dict) -> str:
-    import json
-
     return json.dumps(value, separators=(", ", ": "))
 
 
