@@ -71,10 +71,8 @@ def ray_parent() -> argparse.ArgumentParser:
 def prepare_ray(args: argparse.Namespace) -> None:
     """Checks the Ray flags before anything starts; keeps a local Ray on 127.0.0.1.
 
-    Call it before Ray is initialised (and before the work is validated, so
-    that a bad flag costs nothing). A local instance, or a cluster joined on a
-    loopback address, gets the loopback environment: otherwise a local node
-    binds to the machine's network address.
+    Call it before Ray is initialised and before the work is validated. A local
+    instance, or a cluster joined on a loopback address, gets the loopback environment.
     """
     mode = os.environ.get(AUTH_MODE)
     if mode is not None and mode.strip().lower() not in AUTH_MODES:
@@ -94,11 +92,8 @@ def prepare_ray(args: argparse.Namespace) -> None:
         loopback_environment()
 
 
-#: Seconds --ray-address may take to show it is a Ray head: resolving the
-#: host, the TCP connect and the first answer of its GCS, together. ray.init
-#: retries an address where nothing listens, or where something that is not
-#: Ray accepts and stays silent, for minutes (gcs_rpc_server_reconnect_timeout_s),
-#: so both are found out first, with a bounded wait.
+#: Seconds --ray-address may take to show it is a Ray head (resolve, connect, the GCS's
+#: first answer): ray.init would retry a silent or wrong address for minutes.
 RAY_ADDRESS_PROBE_S = 5.0
 
 #: What an HTTP/2 client sends first (RFC 9113, 3.4): the preface and an

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from dve_rllib.cli import train
 from dve_rllib.cli.common import EXIT_FAILED, EXIT_OK, UsageError
-from dve_rllib.experiments import files as experiment  # load_yaml
+from dve_rllib.experiments.files import load_yaml
 from dve_rllib.tuned_examples import example_names, example_path
 
 # The generator is imported by its command only: it loads gymnasium, which --help does not need.
@@ -101,7 +101,7 @@ def get_example(args: argparse.Namespace) -> int:
 
 def run_example(args: argparse.Namespace) -> int:
     path = _example_path(args.name)
-    return train.train_experiments(experiment.load_yaml(path), str(path), args)
+    return train.train_experiments(load_yaml(path), str(path), args)
 
 
 def generate_examples(args: argparse.Namespace) -> int:

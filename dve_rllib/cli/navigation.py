@@ -155,7 +155,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         metavar="JSON",
         help="config deep-merged over the example's, as in rllib train file --config",
     )
-    savn.set_defaults(func=import_savn_weights)
+    savn.set_defaults(func=import_weights)
 
 
 def _frame_size_arguments(parser: argparse.ArgumentParser) -> None:
@@ -245,14 +245,15 @@ def time_miniworld(args: argparse.Namespace) -> int:
     return common.EXIT_OK
 
 
-def import_savn_weights(args: argparse.Namespace) -> int:
-    from dve_rllib.navigation.savn.pretrained import import_savn_weights as write_checkpoint
+def import_weights(args: argparse.Namespace) -> int:
+    """``rllib navigation import-savn-weights``: one of SAVN's agents as a checkpoint."""
+    from dve_rllib.navigation.savn.pretrained import import_savn_weights
     from dve_rllib.navigation.savn.weights import SavnWeightsError
 
     output.quiet_logs()  # RLlib's deprecation note on building any RLModule
     overrides = parse_json_option(args.config, "--config") if args.config else None
     try:
-        imported = write_checkpoint(
+        imported = import_savn_weights(
             args.weights, args.out, data_dir=args.data_dir, config=overrides
         )
     except SavnWeightsError as err:
