@@ -25,8 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dve_rllib.analysis.errors import AnalysisError
-
 # The signing side lives below the algorithms (they sign what they save).
 from dve_rllib.checkpoint.manifest import (
     MANIFEST_FORMAT,
@@ -45,6 +43,13 @@ CHECKPOINT_MARKERS = ("rllib_checkpoint.json", "class_and_ctor_args.pkl")
 
 #: What makes a directory a Tune trial directory.
 TRIAL_FILES = ("params.json", "result.json")
+
+
+class CheckpointError(Exception):
+    """A path that is not the checkpoint asked for: the message names the path and the problem.
+
+    The ``rllib`` commands turn it into one ``rllib: error:`` line and exit status 2.
+    """
 
 
 @dataclass(frozen=True)
@@ -106,7 +111,7 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
 
     A trial directory (one with checkpoint_NNNNNN subdirectories, or Tune's
     params.json / result.json) gives its checkpoint with the highest number;
-    an experiment directory with one trial that trial's. AnalysisError names
+    an experiment directory with one trial that trial's. CheckpointError names
     the path: for a missing path, a file, a trial without checkpoints and an
     experiment directory with several trials (listing them). Anything else
     is returned as it is (absolute) for :func:`read_checkpoint` to judge.
@@ -125,7 +130,7 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
         listed = ", ".join(
             f"{trial.name} ({len(trial_checkpoints(trial))} checkpoints)" for trial in trials
         )
-        raise AnalysisError(
+        raise CheckpointError(
             f"{path}: an experiment directory with {len(trials)} trials: {listed}; "
             "pass one trial directory or one of its checkpoint_NNNNNN directories"
         )
@@ -135,7 +140,7 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
 def _latest_checkpoint(trial: Path) -> Path:
     checkpoints = trial_checkpoints(trial)
     if not checkpoints:
-        raise AnalysisError(
+        raise CheckpointError(
             f"{trial}: a trial directory without checkpoints (no checkpoint_NNNNNN); "
             "train with checkpoint_config checkpoint_at_end or checkpoint_frequency"
         )
@@ -158,15 +163,15 @@ def checkpoints_under(path: str | os.PathLike) -> list[Path]:
 
 
 def _require_dir(path: Path) -> None:
-    """AnalysisError naming `path` unless it is a directory (a checkpoint, trial or experiment)."""
+    """CheckpointError naming `path` unless it is a directory (a checkpoint, trial or experiment)."""
     if not path.exists():
-        raise AnalysisError(f"{path}: no such checkpoint")
+        raise CheckpointError(f"{path}: no such checkpoint")
     if not path.is_dir():
-        raise AnalysisError(f"{path}: a checkpoint is a directory, this is a file")
+        raise CheckpointError(f"{path}: a checkpoint is a directory, this is a file")
 
 
 def _require_checkpoint(root: Path) -> None:
-    """AnalysisError naming `root` unless it is a directory with RLlib's checkpoint files.
+    """CheckpointError naming `root` unless it is a directory with RLlib's checkpoint files.
 
     The one check of what a checkpoint is, before its manifest is verified,
     its class read or its files opened; nothing is read here.
@@ -174,7 +179,7 @@ def _require_checkpoint(root: Path) -> None:
     _require_dir(root)
     missing = [name for name in CHECKPOINT_MARKERS if not (root / name).is_file()]
     if missing:
-        raise AnalysisError(
+        raise CheckpointError(
             f"{root}: not an RLlib algorithm checkpoint (no {missing[0]}; pass a "
             "checkpoint_NNNNNN directory or the trial directory that holds them)"
         )
@@ -183,7 +188,7 @@ def _require_checkpoint(root: Path) -> None:
 def read_checkpoint(path: str | os.PathLike) -> CheckpointInfo:
     """The algorithm class and config of an RLlib algorithm checkpoint (new API stack).
 
-    AnalysisError naming the path for a missing path, a file, a directory
+    CheckpointError naming the path for a missing path, a file, a directory
     that is not an algorithm checkpoint and one that cannot be read.
     """
     from ray.rllib.algorithms.algorithm import Algorithm
@@ -195,10 +200,10 @@ def read_checkpoint(path: str | os.PathLike) -> CheckpointInfo:
         with ctor_file.open("rb") as handle:
             ctor = pickle.load(handle)
     except Exception as err:  # unpickling runs arbitrary imports: any error means unreadable
-        raise AnalysisError(f"{ctor_file}: unreadable checkpoint: {err}") from err
+        raise CheckpointError(f"{ctor_file}: unreadable checkpoint: {err}") from err
     cls = ctor.get("class") if isinstance(ctor, dict) else None
     if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
-        raise AnalysisError(
+        raise CheckpointError(
             f"{path}: not an RLlib algorithm checkpoint (a checkpoint of "
             f"{getattr(cls, '__name__', cls)!s}, not of an Algorithm)"
         )
@@ -259,7 +264,7 @@ def rllib_reads(relative: str) -> bool:
 def verify_checkpoint(path: str | os.PathLike[str], *, trust: bool = False) -> list[str]:
     """Checks a checkpoint against its signed manifest, before anything is unpickled.
 
-    Refused (AnalysisError, one line naming the file and what to do): a
+    Refused (CheckpointError, one line naming the file and what to do): a
     directory that is not an RLlib checkpoint; a missing or unreadable
     manifest; a manifest whose HMAC is not this machine's key's (written
     elsewhere, or edited); a file RLlib reads that is missing, differs from
@@ -273,7 +278,7 @@ def verify_checkpoint(path: str | os.PathLike[str], *, trust: bool = False) -> l
     _require_checkpoint(root)
     problems = _manifest_problems(root)
     if problems and not trust:
-        raise AnalysisError(problems[0])
+        raise CheckpointError(problems[0])
     return problems
 
 
@@ -300,7 +305,7 @@ def _manifest_problems(root: Path) -> list[str]:
     try:
         key = checkpoint_key()
     except ValueError as err:  # an empty key file
-        raise AnalysisError(str(err)) from None
+        raise CheckpointError(str(err)) from None
     if key is None:
         return [
             f"{manifest_file}: signed on another machine (this one has no checkpoint key at "
@@ -344,7 +349,7 @@ def state_files(root: Path) -> list[Path]:
 
 
 def check_checkpoint_files(path: str | os.PathLike[str]) -> None:
-    """Reads every file of a checkpoint that RLlib reads; AnalysisError naming the bad one.
+    """Reads every file of a checkpoint that RLlib reads; CheckpointError naming the bad one.
 
     Call it only on a verified or trusted checkpoint (:func:`verify_checkpoint`):
     it unpickles. RLlib reads a checkpoint inside the trial (or the
@@ -370,7 +375,7 @@ def check_checkpoint_files(path: str | os.PathLike[str]) -> None:
                 msgpack.unpackb(file.read_bytes(), strict_map_key=False)
         except Exception as err:  # noqa: BLE001 (unpickling raises anything: it is unreadable)
             first_line = (str(err).strip() or type(err).__name__).splitlines()[0]
-            raise AnalysisError(
+            raise CheckpointError(
                 f"{file}: corrupted checkpoint file ({type(err).__name__}: {first_line}); "
                 f"restore from an earlier checkpoint of {root.parent} or delete {root.name}"
             ) from None

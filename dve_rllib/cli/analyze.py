@@ -21,8 +21,8 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from dve_rllib.analysis.errors import AnalysisError
 from dve_rllib.analysis.mixtures import COVARIANCE_TYPES, DEFAULT_N_INIT  # numpy only
+from dve_rllib.checkpoint.loading import CheckpointError
 from dve_rllib.cli import common
 
 TRUE_VALUES_DESCRIPTION = """\
@@ -527,7 +527,7 @@ def _loaded_checkpoints(args: argparse.Namespace) -> list[Path]:
     if getattr(args, "checkpoint", None) is not None:
         try:
             checkpoint = resolve_checkpoint(args.checkpoint)
-        except AnalysisError:
+        except CheckpointError:
             return []
         return [checkpoint] if (checkpoint / ctor_file_name()).is_file() else []
     return [c for path in getattr(args, "trials", None) or () for c in checkpoints_under(path)]

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from dve_rllib.analysis.errors import AnalysisError
+from dve_rllib.checkpoint.loading import CheckpointError
 from dve_rllib.experiments import ExperimentError
 from dve_rllib.experiments.console import print_error as print_error  # the library's lines
 from dve_rllib.experiments.console import print_warning as print_warning
@@ -28,7 +29,12 @@ class UsageError(Exception):
 
 
 #: Errors that mean bad input (a path, key or value named in the message): exit status 2.
-USAGE_ERRORS: tuple[type[Exception], ...] = (UsageError, AnalysisError, ExperimentError)
+USAGE_ERRORS: tuple[type[Exception], ...] = (
+    UsageError,
+    AnalysisError,
+    CheckpointError,
+    ExperimentError,
+)
 
 
 def ray_parent() -> argparse.ArgumentParser:

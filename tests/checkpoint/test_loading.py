@@ -8,8 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.analysis import AnalysisError
-from dve_rllib.checkpoint.loading import ctor_file_name, read_checkpoint, resolve_checkpoint
+from dve_rllib.checkpoint.loading import (
+    CheckpointError,
+    ctor_file_name,
+    read_checkpoint,
+    resolve_checkpoint,
+)
 
 
 def fake_checkpoint(path: Path) -> Path:
@@ -47,23 +51,23 @@ def test_an_experiment_with_several_trials_lists_them(tmp_path):
         f"{tmp_path / 'exp'}: an experiment directory with 2 trials: PPO_0 (2 checkpoints), "
         "PPO_1 (1 checkpoints); pass one trial directory or one of its checkpoint_NNNNNN directories"
     )
-    with pytest.raises(AnalysisError, match=re.escape(message)):
+    with pytest.raises(CheckpointError, match=re.escape(message)):
         resolve_checkpoint(tmp_path / "exp")
 
 
 def test_paths_that_hold_no_checkpoint_are_refused_with_the_path(tmp_path):
     trial = fake_trial(tmp_path / "PPO_0")
-    with pytest.raises(AnalysisError, match=f"{trial}: a trial directory without checkpoints"):
+    with pytest.raises(CheckpointError, match=f"{trial}: a trial directory without checkpoints"):
         resolve_checkpoint(trial)
-    with pytest.raises(AnalysisError, match=f"{tmp_path / 'nope'}: no such checkpoint"):
+    with pytest.raises(CheckpointError, match=f"{tmp_path / 'nope'}: no such checkpoint"):
         resolve_checkpoint(tmp_path / "nope")
     (tmp_path / "file").write_text("")
-    with pytest.raises(AnalysisError, match="a checkpoint is a directory, this is a file"):
+    with pytest.raises(CheckpointError, match="a checkpoint is a directory, this is a file"):
         resolve_checkpoint(tmp_path / "file")
     (tmp_path / "empty").mkdir()
     assert resolve_checkpoint(tmp_path / "empty") == tmp_path / "empty"  # read_checkpoint judges
     with pytest.raises(
-        AnalysisError, match=f"{tmp_path / 'empty'}: not an RLlib algorithm checkpoint"
+        CheckpointError, match=f"{tmp_path / 'empty'}: not an RLlib algorithm checkpoint"
     ):
         read_checkpoint(tmp_path / "empty")
 
@@ -75,9 +79,10 @@ def test_a_checkpoint_of_something_else_than_an_algorithm_is_refused(tmp_path):
     with open(learner_group / ctor_file_name(), "wb") as handle:
         pickle.dump({"class": dict, "ctor_args_and_kwargs": ((), {})}, handle)
     with pytest.raises(
-        AnalysisError, match=r"not an RLlib algorithm checkpoint \(a checkpoint of dict, not of an"
+        CheckpointError,
+        match=r"not an RLlib algorithm checkpoint \(a checkpoint of dict, not of an",
     ):
         read_checkpoint(learner_group)
     broken = fake_checkpoint(tmp_path / "broken")
-    with pytest.raises(AnalysisError, match="unreadable checkpoint"):
+    with pytest.raises(CheckpointError, match="unreadable checkpoint"):
         read_checkpoint(broken)

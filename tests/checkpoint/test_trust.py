@@ -17,8 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.analysis import AnalysisError
-from dve_rllib.checkpoint.loading import check_checkpoint_files, verify_checkpoint
+from dve_rllib.checkpoint.loading import CheckpointError, check_checkpoint_files, verify_checkpoint
 from dve_rllib.checkpoint.manifest import KEY_PATH_ENV, MANIFEST_NAME, write_manifest
 from tests.cli.in_process import rllib
 
@@ -50,7 +49,7 @@ def hand_made(path: Path, sign: bool = True) -> Path:
 
 
 def refusal(path: Path) -> str:
-    with pytest.raises(AnalysisError) as refused:
+    with pytest.raises(CheckpointError) as refused:
         verify_checkpoint(path)
     message = str(refused.value)
     assert "\n" not in message
@@ -121,7 +120,7 @@ def test_trusted_problems_are_warnings_and_the_file_check_still_runs(tmp_path):
     (broken / STATE).write_bytes(b"\x80\x05\x95garbage")
     [warning] = verify_checkpoint(broken, trust=True)
     assert warning.startswith(f"{broken / STATE}: corrupted checkpoint file")
-    with pytest.raises(AnalysisError, match="corrupted checkpoint file .UnpicklingError"):
+    with pytest.raises(CheckpointError, match="corrupted checkpoint file .UnpicklingError"):
         check_checkpoint_files(broken)
 
 
