@@ -32,7 +32,7 @@ from dve_rllib.analysis.outputs import check_out_dir, figure_png, json_bytes, wr
 from dve_rllib.analysis.threads import single_threaded
 
 if TYPE_CHECKING:
-    from dve_rllib.procgen.evaluate import Agent
+    from dve_rllib.rollouts import Agent
 
 #: A head's frame grid samples its grid x grid frames among its
 #: CONFIDENT_POOL x grid^2 most confident steps: the very top steps tend to
@@ -68,14 +68,15 @@ def decompose(
     t-SNE. Returns the JSON report and the written paths.
     """
     from dve_rllib.analysis.figures import frame_grid, frame_grid_png, tsne_figure
-    from dve_rllib.procgen.evaluate import level_env_config, load_agent, play_episodes
+    from dve_rllib.procgen.evaluate import level_env_config, play_procgen_episodes
+    from dve_rllib.rollouts import load_agent
 
     require_positive(episodes=episodes, num_envs=num_envs, tsne_points=tsne_points, grid=grid)
     check_out_dir(out)
     agent = load_agent(checkpoint)
     require_dve_heads(agent)
     env_config = level_env_config(agent.env_config, levels)
-    records = play_episodes(
+    records = play_procgen_episodes(
         agent,
         env_config,
         episodes,

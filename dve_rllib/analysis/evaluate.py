@@ -1,17 +1,11 @@
-"""The paper's metrics for a trained agent, or RLlib's own evaluation for other algorithms.
+"""Evaluating a checkpoint (``rllib evaluate``), one function per kind of checkpoint.
 
-:func:`evaluate` (``rllib evaluate``) takes a checkpoint, or a trial
-directory (its latest checkpoint). A DVEPPO checkpoint plays episodes on
-the training levels or on unseen test levels (the level split of
-``dve_rllib.procgen``) and reports mean total reward, mean episode length and
-navigation efficiency (mean reward / mean length; Table 1 shows it x 1e-2),
-optionally per level, and can write episodes as a GIF with the attention
-weights alpha drawn beside the frames. A checkpoint of another RLlib
-algorithm is restored with RLlib's ``Algorithm.from_checkpoint`` and
-evaluated with ``Algorithm.evaluate`` on its own env and evaluation config
-(:func:`evaluate_with_rllib`). A checkpoint trained on the navigation env
-(SAVN's task, env name "navigation") is evaluated on a split, val or test,
-by ``dve_rllib.navigation.evaluate.evaluate_navigation``.
+:func:`evaluate_procgen` plays a DVEPPO checkpoint on its training or unseen
+test levels and reports the paper's metrics; :func:`evaluate_with_rllib`
+runs RLlib's ``Algorithm.evaluate`` for any other algorithm; a navigation
+checkpoint is played on a split by
+``dve_rllib.navigation.evaluate.evaluate_navigation``.
+:func:`evaluation_kind` tells which one a checkpoint takes.
 """
 
 from __future__ import annotations
@@ -22,113 +16,30 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import dve_rllib
 from dve_rllib.analysis.errors import AnalysisError, require_positive
+from dve_rllib.analysis.figures import attention_gif
 from dve_rllib.analysis.outputs import check_out_file, json_bytes, write_file
 from dve_rllib.checkpoint.loading import CheckpointInfo, read_checkpoint, resolve_checkpoint
 from dve_rllib.episode_metrics import Episode, summarize, summarize_per_level
-from dve_rllib.procgen.evaluate import level_env_config
+from dve_rllib.navigation.evaluate import NAVIGATION_ENV, is_navigation_checkpoint
+from dve_rllib.procgen.evaluate import level_env_config, play_procgen_episodes
+from dve_rllib.rollouts import load_agent
+
+# Ray is heavy: imported inside the functions that restore or connect to it.
 
 DEFAULT_LEVELS = "test"
 DEFAULT_NUM_ENVS = 8
 DEFAULT_EPISODES = 100  # ProcGen and RLlib's evaluation; navigation: 250 per room type
+#: What evaluates a checkpoint: the navigation split, the ProcGen levels, RLlib's own.
+EVALUATION_KINDS = ("navigation", "procgen", "rllib")
 
 
-def evaluate(
-    checkpoint: str | os.PathLike,
-    *,
-    episodes: int | None = None,
-    levels: str | None = None,
-    split: str | None = None,
-    per_level: bool = False,
-    explore: bool = True,
-    num_envs: int | None = None,
-    seed: int = 0,
-    out: str | os.PathLike | None = None,
-    gif: str | os.PathLike | None = None,
-    gif_episodes: int = 1,
-    progress: Callable[[int, int], None] | None = None,
-) -> tuple[dict[str, Any], list[Path]]:
-    """Evaluates a checkpoint (or a trial directory's latest) over ``episodes`` episodes.
-
-    ``episodes`` defaults to 100 (navigation: 250 per room type, SAVN's).
-    A navigation checkpoint: ``split`` "val" (default) or "test", played by
-    ``navigation_eval.evaluate_navigation`` with ``explore``, ``num_envs``
-    (default 4), ``seed`` and ``progress``; ``levels``, ``per_level`` and
-    ``gif`` are ProcGen's and refused. ``split`` is refused for any other
-    checkpoint.
-    DVEPPO: ``levels`` "train" or "test" (default), ``num_envs`` games in
-    parallel (default 8), actions sampled if ``explore`` else the most
-    likely one, ``seed`` for the level sequence and the actions; the report
-    holds the metrics of ``dve_rllib.episode_metrics.summarize``, per level too if
-    ``per_level``; ``gif`` gets the first ``gif_episodes`` episodes.
-    ``progress(done, total)`` is called after each episode. Another
-    algorithm: :func:`evaluate_with_rllib`, which takes ``episodes``,
-    ``explore`` and ``seed`` only (the others are DVEPPO's and refused).
-
-    The report also goes to ``out`` as JSON. Returns it and the written
-    paths. AnalysisError (naming the argument or path) for bad input, before
-    anything is played.
-    """
-    require_positive(gif_episodes=gif_episodes)
-    if episodes is not None:
-        require_positive(episodes=episodes)
-    if num_envs is not None:
-        require_positive(num_envs=num_envs)
-    for output in (out, gif):
-        check_out_file(output)
-    info = read_checkpoint(resolve_checkpoint(checkpoint))
-    check_options(info, split=split, levels=levels, per_level=per_level, gif=gif is not None)
+def evaluation_kind(info: CheckpointInfo) -> str:
+    """ "navigation" (env "navigation"), "procgen" (another DVEPPO checkpoint) or "rllib"."""
     if is_navigation_checkpoint(info):
-        from dve_rllib.navigation.evaluate import DEFAULT_SPLIT, evaluate_navigation
-
-        return evaluate_navigation(
-            info,
-            DEFAULT_SPLIT if split is None else split,
-            episodes=episodes,
-            explore=explore,
-            num_envs=num_envs,
-            seed=seed,
-            out=out,
-            progress=progress,
-        )
-    episodes = DEFAULT_EPISODES if episodes is None else episodes
-    if info.is_dveppo:
-        report, gif_bytes = _evaluate_dveppo(
-            info,
-            episodes=episodes,
-            levels=DEFAULT_LEVELS if levels is None else levels,
-            per_level=per_level,
-            explore=explore,
-            num_envs=DEFAULT_NUM_ENVS if num_envs is None else num_envs,
-            seed=seed,
-            gif_episodes=gif_episodes if gif is not None else 0,
-            progress=progress,
-        )
-    else:
-        dveppo_only = [
-            name
-            for name, given in (
-                ("levels", levels is not None),
-                ("per_level", per_level),
-                ("num_envs", num_envs is not None),
-                ("gif", gif is not None),
-            )
-            if given
-        ]
-        if dveppo_only:
-            raise AnalysisError(
-                f"{info.path}: a {info.algorithm} checkpoint is evaluated by RLlib's "
-                f"Algorithm.evaluate on its own env and evaluation config; "
-                f"{', '.join(dveppo_only)} only apply to DVEPPO checkpoints"
-            )
-        report = evaluate_with_rllib(info, episodes=episodes, explore=explore, seed=seed)
-        gif_bytes = None
-    written = []
-    if out is not None:
-        written.append(write_file(out, json_bytes(report)))
-    if gif_bytes is not None:
-        written.append(write_file(gif, gif_bytes))
-    return report, written
+        return "navigation"
+    return "procgen" if info.is_dveppo else "rllib"
 
 
 def check_options(
@@ -139,7 +50,7 @@ def check_options(
     per_level: bool = False,
     gif: bool = False,
 ) -> None:
-    """AnalysisError if an option does not apply to the checkpoint's env.
+    """AnalysisError if a navigation or ProcGen option does not apply to the checkpoint's env.
 
     ``split`` (val/test) is the navigation env's; ``levels``, ``per_level``
     and ``gif`` are ProcGen's level sets, per-level table and attention GIF.
@@ -162,8 +73,6 @@ def check_options(
             )
         return
     if split is not None:
-        from dve_rllib.navigation.evaluate import NAVIGATION_ENV
-
         levels_hint = (
             "; its level sets are chosen with levels (train or test)" if info.is_dveppo else ""
         )
@@ -174,35 +83,72 @@ def check_options(
         )
 
 
-def is_navigation_checkpoint(info: CheckpointInfo) -> bool:
-    """Whether a checkpoint trained on the navigation env (see ``navigation_eval``)."""
-    from dve_rllib.navigation.evaluate import is_navigation_checkpoint as is_navigation
-
-    return is_navigation(info)
-
-
-def _evaluate_dveppo(
+def check_rllib_options(
     info: CheckpointInfo,
     *,
-    episodes: int,
-    levels: str,
-    per_level: bool,
-    explore: bool,
-    num_envs: int,
-    seed: int,
-    gif_episodes: int,
-    progress: Callable[[int, int], None] | None,
-) -> tuple[dict[str, Any], bytes | None]:
-    from dve_rllib.procgen.evaluate import load_agent, play_episodes
+    levels: str | None = None,
+    per_level: bool = False,
+    num_envs: int | None = None,
+    gif: bool = False,
+) -> None:
+    """AnalysisError naming the DVEPPO options given for a checkpoint of another algorithm."""
+    dveppo_only = [
+        name
+        for name, given in (
+            ("levels", levels is not None),
+            ("per_level", per_level),
+            ("num_envs", num_envs is not None),
+            ("gif", gif),
+        )
+        if given
+    ]
+    if dveppo_only:
+        raise AnalysisError(
+            f"{info.path}: a {info.algorithm} checkpoint is evaluated by RLlib's "
+            f"Algorithm.evaluate on its own env and evaluation config; "
+            f"{', '.join(dveppo_only)} only apply to DVEPPO checkpoints"
+        )
 
+
+def evaluate_procgen(
+    checkpoint: str | os.PathLike | CheckpointInfo,
+    *,
+    episodes: int = DEFAULT_EPISODES,
+    levels: str = DEFAULT_LEVELS,
+    per_level: bool = False,
+    explore: bool = True,
+    num_envs: int = DEFAULT_NUM_ENVS,
+    seed: int = 0,
+    out: str | os.PathLike | None = None,
+    gif: str | os.PathLike | None = None,
+    gif_episodes: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[dict[str, Any], list[Path]]:
+    """The paper's metrics of a DVEPPO checkpoint (or a trial directory's latest).
+
+    Plays ``episodes`` episodes on the agent's ``levels``, "train" or "test"
+    (the unseen ones), in ``num_envs`` parallel games, with actions sampled
+    if ``explore`` else the most likely one; ``seed`` seeds the level
+    sequence and the actions. The report holds the metrics of
+    ``dve_rllib.episode_metrics.summarize``, per level too if
+    ``per_level``; it goes to ``out`` as JSON, and ``gif`` gets the first
+    ``gif_episodes`` episodes with alpha beside the frames.
+    ``progress(done, total)`` is called after each episode. Returns the
+    report and the written paths; AnalysisError (naming the argument or
+    path) for bad input, before anything is played.
+    """
+    require_positive(gif_episodes=gif_episodes, episodes=episodes, num_envs=num_envs)
+    for output in (out, gif):
+        check_out_file(output)
+    info = _info(checkpoint)
     agent = load_agent(info.path)
     env_config = level_env_config(agent.env_config, levels)
-    records = play_episodes(
+    records = play_procgen_episodes(
         agent,
         env_config,
         episodes,
         explore=explore,
-        record_frames=gif_episodes > 0,
+        record_frames=gif is not None,
         num_envs=num_envs,
         seed=seed,
         progress=progress,
@@ -220,21 +166,28 @@ def _evaluate_dveppo(
         report["per_level"] = {
             str(seed): stats for seed, stats in summarize_per_level(played).items()
         }
-    gif_bytes = None
-    if gif_episodes > 0:
-        from dve_rllib.analysis.figures import attention_gif
+    written = []
+    if out is not None:
+        written.append(write_file(out, json_bytes(report)))
+    if gif is not None:
+        written.append(write_file(gif, attention_gif(records[:gif_episodes])))
+    return report, written
 
-        gif_bytes = attention_gif(records[:gif_episodes])
-    return report, gif_bytes
+
+def _info(checkpoint: str | os.PathLike | CheckpointInfo) -> CheckpointInfo:
+    if isinstance(checkpoint, CheckpointInfo):
+        return checkpoint
+    return read_checkpoint(resolve_checkpoint(checkpoint))
 
 
 def evaluate_with_rllib(
     checkpoint: str | os.PathLike | CheckpointInfo,
     *,
-    episodes: int = 100,
+    episodes: int = DEFAULT_EPISODES,
     explore: bool = True,
     seed: int = 0,
-) -> dict[str, Any]:
+    out: str | os.PathLike | None = None,
+) -> tuple[dict[str, Any], list[Path]]:
     """RLlib's own evaluation of any algorithm checkpoint: ``Algorithm.evaluate``.
 
     The algorithm is restored with ``Algorithm.from_checkpoint`` from its
@@ -245,7 +198,8 @@ def evaluate_with_rllib(
     ``explore`` as the evaluation's exploration and ``seed`` as its seed.
     Uses the connected Ray cluster if ``ray.init`` was called, else a local
     Ray instance on 127.0.0.1 for the duration. The report holds RLlib's
-    episode figures under RLlib's names.
+    episode figures under RLlib's names; it also goes to ``out`` as JSON.
+    Returns the report and the written paths.
     """
     from ray.rllib.algorithms.algorithm import Algorithm
     from ray.rllib.utils.error import EnvError
@@ -261,10 +215,9 @@ def evaluate_with_rllib(
         NUM_EPISODES,
     )
 
-    import dve_rllib
-
     require_positive(episodes=episodes)
-    info = checkpoint if isinstance(checkpoint, CheckpointInfo) else read_checkpoint(checkpoint)
+    check_out_file(out)
+    info = _info(checkpoint)
     config = dict(info.config)
     config.update(
         num_env_runners=0,
@@ -308,7 +261,8 @@ def evaluate_with_rllib(
         "evaluation": "Algorithm.evaluate",
         **{name: _plain(results.get(name)) for name in figures},
     }
-    return report
+    written = [write_file(out, json_bytes(report))] if out is not None else []
+    return report, written
 
 
 def _plain(value: Any) -> Any:

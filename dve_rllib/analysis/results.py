@@ -1,26 +1,10 @@
 """`rllib results`: the paper's Table 1 and learning curves from many Tune trials.
 
-Input: Ray Tune result directories written by ``rllib train file`` (a storage
-dir, an experiment dir or a trial dir; every dir holding ``params.json`` and
-``result.json`` is a trial). Each trial is one run of one game, one variant
-(PPO / DVE / Sparse DVE, read from its DVEPPO config) and one seed.
-
-What a "report" is. RLlib 2.60 writes one result row per training iteration,
-but the evaluation block in those rows is not one evaluation per row: the row
-after an evaluation repeats its numbers (same return, length and
-``weights_seq_no``), the rows after that carry NaN placeholders, and the
-evaluation "lifetime" counters are not cumulative (``num_episodes_lifetime``
-stays at 10 over two evaluations of 10 episodes each). Counting rows would
-weight an evaluation twice, so a *report* of a level set is a row whose
-episode return and length are finite and whose (``weights_seq_no``,
-``num_episodes_lifetime``) differ from those of the previous finite row: a
-new policy version played, or new episodes finished.
-
-Env steps (the x axis, and the length of a run) come from DVEPPO's own
-``dve/env_steps`` counter: RLlib does not restore its lifetime counter under a
-Tune restore (ray issue #53877), the schedule's counter survives it. A
-restored trial reports some iterations twice in ``result.json``; the later
-row wins.
+Input: Ray Tune result directories written by ``rllib train file`` (every dir
+holding ``params.json`` and ``result.json`` is a trial: one run of one game,
+one variant and one seed). How evaluations are counted (a *report*: RLlib
+repeats an evaluation's numbers in later rows) and where env steps come from
+(``dve/env_steps``, which survives a Tune restore): docs/results.md.
 """
 
 from __future__ import annotations

@@ -1,24 +1,11 @@
 """True per-level values V(s_j, M_i) from per-level fine-tuned critic heads, and their file.
 
-The supplementary's "true MDP-specific value functions" (``rllib analyze
-true-values``): for each of K training levels M_i, a copy of the trained
-module whose parameters are all frozen except the critic head is fine-tuned
-on M_i alone (value loss only); every such head i then values J states s_j
-drawn from the episodes of all K levels, giving the [K levels x J states]
-matrix V(s_j, M_i). :func:`estimate_true_values` writes it as
-``true_values.npz`` (the input of ``rllib analyze clusters`` and ``aic``, see
-:data:`TRUE_VALUES_ARRAYS`), a JSON summary and a heatmap.
-
-Why the true values come from fine-tuned heads and not from per-level expert
-agents: the paper's two reasons (the values must be of one policy pi, and the
-CNN must read every level's frames the same way), so only the non-shared
-critic branch may change. Because every other parameter is frozen, the
-critic head's inputs (CNN features, LSTM output) are fixed numbers per step:
-they are computed once while playing and the fine-tuning is a regression of
-the head on them, exactly what training the semi-frozen network would do.
-
-The exact readings (targets, bootstrapping, state sampling) are documented
-in docs/analyses.md.
+:func:`estimate_true_values` (``rllib analyze true-values``, the paper's
+supp. "True Value Function"): for each of K training levels a copy of the
+trained module, frozen except the critic head, is fine-tuned on that level
+alone; every head i then values J states s_j drawn from all K levels, giving
+the [K levels x J states] matrix written as ``true_values.npz``
+(:data:`TRUE_VALUES_ARRAYS`). The exact readings: docs/analyses.md.
 """
 
 from __future__ import annotations
@@ -41,7 +28,8 @@ from dve_rllib.analysis.threads import single_threaded
 if TYPE_CHECKING:
     import torch
 
-    from dve_rllib.procgen.evaluate import Agent, EpisodeRecord
+    from dve_rllib.procgen.evaluate import EpisodeRecord
+    from dve_rllib.rollouts import Agent
 
 #: The arrays of a true-values file (``rllib analyze true-values``), all required.
 TRUE_VALUES_ARRAYS: tuple[str, ...] = (
@@ -89,7 +77,7 @@ def estimate_true_values(
     before the long part. AnalysisError (naming the argument or path) for
     bad input, before anything is played where it can be told beforehand.
     """
-    from dve_rllib.procgen.evaluate import load_agent
+    from dve_rllib.rollouts import load_agent
 
     require_positive(
         levels=levels,
@@ -301,7 +289,7 @@ def compute_true_values(
     import torch
     from tqdm import tqdm
 
-    from dve_rllib.procgen.evaluate import play_episodes
+    from dve_rllib.procgen.evaluate import play_procgen_episodes
 
     env_config = agent.env_config
     gamma = float(agent.config["gamma"])
@@ -314,7 +302,7 @@ def compute_true_values(
     episode_id = 0
     with tqdm(total=len(level_seeds) * episodes_per_level, desc="playing", unit="episode") as bar:
         for index, level_seed in enumerate(level_seeds):
-            records = play_episodes(
+            records = play_procgen_episodes(
                 agent,
                 single_level_env_config(env_config, level_seed),
                 episodes_per_level,

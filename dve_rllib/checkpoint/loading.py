@@ -1,16 +1,11 @@
-"""RLlib algorithm checkpoints as the analyses take them: find one, tell its kind.
+"""RLlib algorithm checkpoints as the analyses take them: find one, tell its kind, check it.
 
 A checkpoint is the directory ``Algorithm.save_to_path`` writes (Tune's
-``checkpoint_NNNNNN`` of a trial); RLlib's checkpoint layout (file names,
-component paths) is read from RLlib's own constants. Imports RLlib only
-inside the functions that need it.
-
-A checkpoint is code: RLlib's files are pickles, and unpickling one runs
-whatever it names. So the project's algorithms sign what they save
-(:func:`write_manifest`: ``dve_manifest.json``, the SHA-256 of every file
-and an HMAC-SHA256 over them keyed with this machine's checkpoint key, a
-private file like Ray's auth token), and the commands that load a checkpoint
-call :func:`verify_checkpoint` before anything in it is unpickled.
+``checkpoint_NNNNNN`` of a trial); RLlib's layout is read from RLlib's own
+constants. :func:`verify_checkpoint` checks the signed ``dve_manifest.json``
+before anything in a checkpoint is unpickled (why: docs/cli.md). Bad input
+raises :class:`CheckpointError`. RLlib is imported inside the functions that
+need it.
 """
 
 from __future__ import annotations
@@ -102,7 +97,8 @@ def trial_checkpoints(trial_dir: Path) -> list[Path]:
     return [p for _, p in sorted(numbered)]
 
 
-def _is_trial_dir(path: Path) -> bool:
+def is_trial_dir(path: Path) -> bool:
+    """A Tune trial directory: checkpoint_NNNNNN subdirectories, or params.json / result.json."""
     return any((path / name).is_file() for name in TRIAL_FILES) or bool(trial_checkpoints(path))
 
 
@@ -121,9 +117,9 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     ctor_file = ctor_file_name()
     if (path / ctor_file).is_file():
         return path
-    if _is_trial_dir(path):
+    if is_trial_dir(path):
         return _latest_checkpoint(path)
-    trials = sorted(p for p in path.iterdir() if p.is_dir() and _is_trial_dir(p))
+    trials = sorted(p for p in path.iterdir() if p.is_dir() and is_trial_dir(p))
     if len(trials) == 1:
         return _latest_checkpoint(trials[0])
     if len(trials) > 1:
@@ -156,9 +152,9 @@ def checkpoints_under(path: str | os.PathLike) -> list[Path]:
     path = Path(path).expanduser().resolve()
     if not path.is_dir() or (path / ctor_file_name()).is_file():
         return []
-    if _is_trial_dir(path):
+    if is_trial_dir(path):
         return trial_checkpoints(path)
-    trials = sorted(p for p in path.iterdir() if p.is_dir() and _is_trial_dir(p))
+    trials = sorted(p for p in path.iterdir() if p.is_dir() and is_trial_dir(p))
     return [checkpoint for trial in trials for checkpoint in trial_checkpoints(trial)]
 
 

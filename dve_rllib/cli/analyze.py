@@ -1,7 +1,7 @@
 """``rllib analyze true-values | clusters | aic | decompose | navigation-select``: the analyses.
 
 The commands of ``dve_rllib.analysis.true_values``, ``.value_clusters``,
-``.decomposition`` and ``.navigation_eval`` (SAVN's model selection). Each
+``.decomposition`` and ``dve_rllib.navigation.select`` (SAVN's model selection). Each
 writes its files (PNG, JSON, Markdown) into ``--out DIR``.
 
 Each command is one row of :data:`ANALYSES`: its name, help and description,
@@ -447,7 +447,7 @@ ANALYSES: tuple[Analysis, ...] = (
                 "from the variant, e.g. A3C, Dynamic A3C (Sparse DVE))",
             ),
         ),
-        function="dve_rllib.navigation.evaluate:select_and_test",
+        function="dve_rllib.navigation.select:select_and_test",
         positional=("trials", "out"),
         keywords={
             "episodes": "episodes",

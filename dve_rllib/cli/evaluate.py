@@ -1,4 +1,4 @@
-"""``rllib evaluate CHECKPOINT``: the command of ``dve_rllib.analysis.evaluate``."""
+"""``rllib evaluate CHECKPOINT``: the calls into ``dve_rllib.analysis.evaluate``, by kind."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ examples:
   rllib evaluate results/x/checkpoint_000100 --levels train --per-level --gif alpha.gif
   rllib evaluate results/nav/DVEIMPALA_navigation_00000/checkpoint_000010 --split test --out test.json
 """
-#: NavigationEnv's evaluation splits (navigation_eval.EVAL_SPLITS; not imported: it loads gymnasium).
+#: NavigationEnv's evaluation splits (navigation.evaluate.EVAL_SPLITS; not imported: it loads gymnasium).
 SPLITS = ("val", "test")
 
 
@@ -116,19 +116,27 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``rllib evaluate``: prints the report; AnalysisError propagates to ``rllib``."""
+    """``rllib evaluate``: the evaluation of the checkpoint's kind; prints the report.
+
+    AnalysisError and CheckpointError propagate to ``rllib``.
+    """
     from dve_rllib.analysis.evaluate import (
         DEFAULT_EPISODES,
         DEFAULT_LEVELS,
+        DEFAULT_NUM_ENVS,
         check_options,
-        evaluate,
-        is_navigation_checkpoint,
+        check_rllib_options,
+        evaluate_procgen,
+        evaluate_with_rllib,
+        evaluation_kind,
     )
+    from dve_rllib.analysis.outputs import check_out_file
     from dve_rllib.checkpoint.loading import (
         check_checkpoint_files,
         read_checkpoint,
         resolve_checkpoint,
     )
+    from dve_rllib.navigation.evaluate import DEFAULT_SPLIT, evaluate_navigation
 
     checkpoint = resolve_checkpoint(args.checkpoint)
     if checkpoint != args.checkpoint.expanduser().resolve():
@@ -144,34 +152,61 @@ def run(args: argparse.Namespace) -> int:
     check_options(
         info, split=args.split, levels=args.levels, per_level=args.per_level, gif=bool(args.gif)
     )
-    navigation = is_navigation_checkpoint(info)
+    kind = evaluation_kind(info)
     episodes = f"{args.episodes or DEFAULT_EPISODES} episodes"
-    if navigation:
-        split = args.split or "val"
+    if kind == "navigation":
+        split = args.split or DEFAULT_SPLIT
         what = f"(navigation) on the {split} split"
         episodes = f"{args.episodes} episodes" if args.episodes else "250 episodes per room type"
-    elif info.is_dveppo:
+    elif kind == "procgen":
         levels = args.levels or DEFAULT_LEVELS
         what = f"on {levels} levels"
     else:
         what = f"(a {info.algorithm} checkpoint) with RLlib's Algorithm.evaluate"
     print(f"evaluating {checkpoint} {what}: {episodes}", flush=True)
-    in_process = info.is_dveppo or navigation
-    with contextlib.nullcontext() if in_process else _ray_session(args):
-        report, written = evaluate(
-            checkpoint,
+    if kind == "navigation":
+        report, written = evaluate_navigation(
+            info,
+            split,
             episodes=args.episodes,
-            levels=args.levels,
-            split=args.split,
-            per_level=args.per_level,
             explore=not args.deterministic,
             num_envs=args.num_envs,
+            seed=args.seed,
+            out=args.out,
+            progress=_progress_printer(),
+        )
+    elif kind == "procgen":
+        report, written = evaluate_procgen(
+            info,
+            episodes=args.episodes or DEFAULT_EPISODES,
+            levels=levels,
+            per_level=args.per_level,
+            explore=not args.deterministic,
+            num_envs=args.num_envs or DEFAULT_NUM_ENVS,
             seed=args.seed,
             out=args.out,
             gif=args.gif,
             gif_episodes=args.gif_episodes,
             progress=_progress_printer(),
         )
+    else:
+        for output in (args.out, args.gif):
+            check_out_file(output)
+        check_rllib_options(
+            info,
+            levels=args.levels,
+            per_level=args.per_level,
+            num_envs=args.num_envs,
+            gif=args.gif is not None,
+        )
+        with _ray_session(args):
+            report, written = evaluate_with_rllib(
+                info,
+                episodes=args.episodes or DEFAULT_EPISODES,
+                explore=not args.deterministic,
+                seed=args.seed,
+                out=args.out,
+            )
     _print_report(report)
     for path in written:
         print(f"written: {path}")

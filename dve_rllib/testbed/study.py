@@ -1,39 +1,10 @@
 """The testbed study: how well do the scalar, DVE and Sparse DVE critics predict V(h, M)?
 
-Agents are trained with this project's algorithm (``DVEPPOConfig``, the
-``ActorCriticRLModule`` with an MLP-LSTM) on ``MultiSceneTestbed``, and each
-agent is measured *exactly*, under its own current policy, with the testbed's
-dynamic programming over histories (``exact_values``), at checkpoints during
-training and at its end. During training, because that is where the
-policy-gradient variance matters and where critics lag a moving policy; once
-a policy is nearly deterministic every critic's task becomes easy. The
-metrics:
-
-- ``epsilon``: the value prediction error of the paper's Theorem 1,
-  E_{(h, M) ~ on-policy}[(V(h, M) - V_hat(h))^2], with V_hat the agent's critic
-  (``module.compute_values``) and the expectation taken exactly over the tree;
-- ``epsilon_obs_only``: the same error for the best critic that sees the
-  current observation only, E[Var(V(h, M) | o_t)] (the scene-generic V(s) of
-  the paper's sec. 3.1; it depends on the policy, so it is per agent): what a
-  critic gains by using the trajectory;
-- ``pg_variance``: the total variance (trace of the covariance) over many
-  independent on-policy minibatches of the gradient of the policy-gradient
-  surrogate mean_t[log pi(a_t | h_t) (G_t - b(h_t))] w.r.t. the parameters the
-  policy depends on, with the critic as baseline b; as references the same
-  with the exact V(h, M) (the paper's optimal multi-scene baseline, appendix
-  Lemma 2) in ``pg_variance_exact`` and with b = 0 in ``pg_variance_none``.
-  The three use the same sampled minibatches, so their differences are not
-  blurred by sampling noise of their own. The variances of different agents
-  belong to different policies; ``pg_variance_ratio`` = pg_variance /
-  pg_variance_exact compares the critics on a common scale (1 = as good a
-  baseline as the true V(h, M));
-- ``confusion``: the on-policy mean of the attention's confusion delta (1 for
-  the scalar critic, 1/N_b for one-hot attention), to see what L_CC did;
-- ``expected_return``: the agent's exact expected discounted return.
-
-Ray runs only because RLlib's algorithm needs it: on a local head bound to
-127.0.0.1 that :func:`run_study` starts and stops (or on the caller's
-connected cluster); sampling happens in the driver (``num_env_runners=0``).
+:func:`run_study` trains agents (``DVEPPOConfig``, an MLP-LSTM) on
+``MultiSceneTestbed`` and measures each, at checkpoints, exactly under its own
+policy (:func:`evaluate_agent`: ``METRICS``, from the testbed's dynamic
+programming over histories); :func:`summary_table` tabulates them. The
+metrics and the study's settings: docs/testbed.md.
 """
 
 from __future__ import annotations
@@ -68,13 +39,8 @@ from dve_rllib.testbed.env import (
 from dve_rllib.variants import VARIANT_SLUGS, dve_options
 
 # PPO settings of the study, passed to DVEPPOConfig.training(); override any of
-# them through run_study(training=...). The critic is trained as the paper's
-# PPO does (ppo2's value clipping, no KL penalty, advantages standardised per
-# minibatch); rewards are not normalised (the testbed's are already small).
-# The rest suits a tiny problem: lr 1e-3 and 4 epochs over 512-step batches
-# train the critics enough for their errors to mean something within a budget
-# of seconds per agent; gamma 0.99, lambda 0.95 and entropy 0.01 are RLlib's
-# gamma and the paper's lambda and entropy coefficient.
+# them through run_study(training=...). The critic is trained as the paper's PPO
+# trains it (docs/testbed.md); lr and epochs train it within seconds per agent.
 DEFAULT_TRAINING: Mapping[str, Any] = {
     "train_batch_size_per_learner": 512,
     "minibatch_size": 128,
@@ -284,10 +250,8 @@ def evaluate_agent(
     with reward normalisation the critic predicts returns of rewards divided
     by sqrt(var + 1e-8) of the normaliser's statistics, so that is the scale.
 
-    Runs torch on one thread: the measurement is thousands of tiny ops, where
-    intra-op threads only add synchronization, and on a busy machine each op
-    waits for a descheduled thread (measured on 2 shared cores: 20 s with 2
-    threads, 0.3 s with 1).
+    Runs torch on one thread: the measurement is thousands of tiny ops
+    (docs/analyses.md, Threads).
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

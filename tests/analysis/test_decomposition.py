@@ -19,7 +19,8 @@ from dve_rllib.analysis.decomposition import (
     require_dve_heads,
     tsne_embedding,
 )
-from dve_rllib.procgen.evaluate import Agent
+from dve_rllib.checkpoint.loading import CheckpointError
+from dve_rllib.rollouts import Agent
 
 
 def test_head_statistics_count_argmax_steps_per_head_and_level():
@@ -101,6 +102,6 @@ def test_decompose_refuses_bad_arguments_before_loading_anything(tmp_path):
         ({}, f"{tmp_path / 'missing'}: no such checkpoint"),
     ]
     for arguments, message in cases:
-        with pytest.raises(AnalysisError, match=re.escape(message)):
+        with pytest.raises((AnalysisError, CheckpointError), match=re.escape(message)):
             decompose(tmp_path / "missing", **{"out": out, **arguments})
     assert not out.exists()

@@ -8,8 +8,10 @@ import re
 import pytest
 
 from dve_rllib.analysis import AnalysisError
-from dve_rllib.analysis.evaluate import evaluate
-from dve_rllib.procgen.evaluate import level_env_config, load_agent, play_episodes
+from dve_rllib.analysis.evaluate import evaluate_procgen
+from dve_rllib.checkpoint.loading import CheckpointError
+from dve_rllib.procgen.evaluate import level_env_config, play_procgen_episodes
+from dve_rllib.rollouts import load_agent
 
 
 def test_level_env_config_splits_train_and_unseen_levels():
@@ -28,7 +30,7 @@ def test_level_env_config_splits_train_and_unseen_levels():
         level_env_config(train, "unseen")
 
 
-def test_evaluate_refuses_bad_arguments_before_loading_anything(tmp_path):
+def test_evaluate_procgen_refuses_bad_arguments_before_loading_anything(tmp_path):
     missing = tmp_path / "nope"
     cases = [
         ({"episodes": 0}, "episodes must be >= 1, got 0"),
@@ -39,15 +41,15 @@ def test_evaluate_refuses_bad_arguments_before_loading_anything(tmp_path):
         ({}, f"{missing}: no such checkpoint"),
     ]
     for arguments, message in cases:
-        with pytest.raises(AnalysisError, match=re.escape(message)):
-            evaluate(missing, **arguments)
+        with pytest.raises((AnalysisError, CheckpointError), match=re.escape(message)):
+            evaluate_procgen(missing, **arguments)
 
 
 @pytest.mark.slow
 def test_played_episodes_are_complete_and_on_training_levels(tiny_checkpoint):
     agent = load_agent(tiny_checkpoint)
     assert agent.num_heads == 3
-    records = play_episodes(
+    records = play_procgen_episodes(
         agent, level_env_config(agent.env_config, "train"), 3, num_envs=2, seed=1
     )
     assert len(records) == 3

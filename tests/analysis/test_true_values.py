@@ -20,6 +20,7 @@ from dve_rllib.analysis.true_values import (
     training_level_seeds,
     value_targets,
 )
+from dve_rllib.checkpoint.loading import CheckpointError
 from tests.analysis.synthetic import episode_record as record
 from tests.analysis.synthetic import synthetic_true_values
 
@@ -165,6 +166,6 @@ def test_true_values_refuses_bad_arguments_before_loading_anything(tmp_path):
     ]
     for arguments, message in cases:
         arguments = {"out": tmp_path / "o", **arguments}
-        with pytest.raises(AnalysisError, match=re.escape(message)):
+        with pytest.raises((AnalysisError, CheckpointError), match=re.escape(message)):
             estimate_true_values(tmp_path / "nockpt", **arguments)
     assert not (tmp_path / "o").exists()

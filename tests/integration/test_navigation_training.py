@@ -80,12 +80,8 @@ def nav_keys(results: dict, *path: str) -> set[str]:
 
 
 def test_training_with_val_evaluation_then_selection_on_val_and_test(ray_session, tmp_path):
-    from dve_rllib.navigation.evaluate import (
-        SELECT_JSON,
-        SELECT_MARKDOWN,
-        evaluate_navigation,
-        select_and_test,
-    )
+    from dve_rllib.navigation.evaluate import evaluate_navigation
+    from dve_rllib.navigation.select import SELECT_JSON, SELECT_MARKDOWN, select_and_test
 
     warnings.filterwarnings("ignore", message="no GloVe vector")
     trial = tmp_path / "DVEPPO_navigation_00000"

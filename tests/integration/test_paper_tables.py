@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from dve_rllib.navigation.evaluate import PAPER_TABLE, pooled_name
+from dve_rllib.navigation.tables import PAPER_TABLE, pooled_name
 from dve_rllib.tuned_examples import generate
 from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANT_SLUGS
 

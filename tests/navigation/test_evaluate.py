@@ -16,18 +16,14 @@ from dve_rllib.checkpoint.loading import CheckpointInfo
 from dve_rllib.navigation.evaluate import (
     DEFAULT_EPISODES_PER_ROOM_TYPE,
     agent_label,
-    agent_rows,
-    best_checkpoint,
-    find_trials,
     is_navigation_checkpoint,
     navigation_env_config,
     navigation_report,
-    paper_method,
     play_navigation_episodes,
-    pooled_name,
-    selection_markdown,
 )
 from dve_rllib.navigation.metrics import episode_metrics
+from dve_rllib.navigation.select import best_checkpoint, find_checkpointed_trials
+from dve_rllib.navigation.tables import agent_rows, paper_method, pooled_name, selection_markdown
 
 
 def record(success, L, P, room, reward=None):
@@ -208,14 +204,14 @@ def test_find_trials_names_the_bad_path(tmp_path):
     (tmp_path / "nothing").mkdir()
     for path, message in cases.items():
         with pytest.raises(AnalysisError, match=re.escape(f"{path}: {message}")):
-            find_trials([path])
+            find_checkpointed_trials([path])
 
 
 def test_an_experiment_directory_gives_each_of_its_trials(tmp_path):
     for trial in ("T_b", "T_a"):
         for n in (2, 1):
             (tmp_path / "exp" / trial / f"checkpoint_{n:06d}").mkdir(parents=True)
-    trials = find_trials([tmp_path / "exp", tmp_path / "exp" / "T_a"])
+    trials = find_checkpointed_trials([tmp_path / "exp", tmp_path / "exp" / "T_a"])
     assert [t.name for t, _ in trials] == ["T_a", "T_b"]
     assert [c.name for c in trials[0][1]] == ["checkpoint_000001", "checkpoint_000002"]
 

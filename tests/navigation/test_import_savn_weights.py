@@ -18,7 +18,7 @@ from tests.navigation.savn.savn_reference import SavnBaseModel, SavnModel, rando
 
 from dve_rllib.checkpoint.loading import read_checkpoint, verify_checkpoint
 from dve_rllib.navigation.savn.weights import BASEMODEL_KEYS
-from dve_rllib.procgen.evaluate import load_agent
+from dve_rllib.rollouts import load_agent
 from tests.cli.in_process import rllib
 
 VAL_SCENE = "FloorPlan21_physics"  # the tiny dataset's val kitchen
