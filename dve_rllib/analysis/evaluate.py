@@ -29,10 +29,8 @@ from dve_rllib.rollouts import load_agent
 # Ray is heavy: imported inside the functions that restore or connect to it.
 
 DEFAULT_LEVELS = "test"
-DEFAULT_NUM_ENVS = 8
+DEFAULT_PROCGEN_NUM_ENVS = 8
 DEFAULT_EPISODES = 100  # ProcGen and RLlib's evaluation; navigation: 250 per room type
-#: What evaluates a checkpoint: the navigation split, the ProcGen levels, RLlib's own.
-EVALUATION_KINDS = ("navigation", "procgen", "rllib")
 
 
 def evaluation_kind(info: CheckpointInfo) -> str:
@@ -117,7 +115,7 @@ def evaluate_procgen(
     levels: str = DEFAULT_LEVELS,
     per_level: bool = False,
     explore: bool = True,
-    num_envs: int = DEFAULT_NUM_ENVS,
+    num_envs: int = DEFAULT_PROCGEN_NUM_ENVS,
     seed: int = 0,
     out: str | os.PathLike | None = None,
     gif: str | os.PathLike | None = None,

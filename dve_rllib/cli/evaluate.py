@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     from dve_rllib.analysis.evaluate import (
         DEFAULT_EPISODES,
         DEFAULT_LEVELS,
-        DEFAULT_NUM_ENVS,
+        DEFAULT_PROCGEN_NUM_ENVS,
         check_options,
         check_rllib_options,
         evaluate_procgen,
@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
             levels=levels,
             per_level=args.per_level,
             explore=not args.deterministic,
-            num_envs=args.num_envs or DEFAULT_NUM_ENVS,
+            num_envs=args.num_envs or DEFAULT_PROCGEN_NUM_ENVS,
             seed=args.seed,
             out=args.out,
             gif=args.gif,

@@ -31,7 +31,7 @@ EVAL_SPLITS = ("val", "test")
 DEFAULT_SPLIT = "val"  # SAVN's --test_or_val default: test is for the selected model
 #: SAVN's main_eval: 250 episodes per room type.
 DEFAULT_EPISODES_PER_ROOM_TYPE = 250
-DEFAULT_NUM_ENVS = 4
+DEFAULT_NAVIGATION_NUM_ENVS = 4
 #: The base algorithm's name in the table: DVEIMPALA is this project's A3C stand-in,
 #: SAVN (``dve_rllib.navigation.savn.algorithm``) the self-adaptive agent on the same learner.
 BASE_NAMES = {"DVEIMPALA": "A3C", "DVEPPO": "PPO", "SAVN": "SAVN"}
@@ -267,7 +267,7 @@ def evaluate_navigation(
         split,
         episodes=episodes,
         explore=explore,
-        num_envs=DEFAULT_NUM_ENVS if num_envs is None else num_envs,
+        num_envs=DEFAULT_NAVIGATION_NUM_ENVS if num_envs is None else num_envs,
         seed=seed,
         overrides=env_config,
         progress=progress,

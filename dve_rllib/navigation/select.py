@@ -17,7 +17,7 @@ from dve_rllib.analysis.errors import AnalysisError, require_positive
 from dve_rllib.analysis.outputs import check_out_dir, json_bytes, write_files
 from dve_rllib.checkpoint.loading import ctor_file_name, is_trial_dir, trial_checkpoints
 from dve_rllib.navigation.evaluate import (
-    DEFAULT_NUM_ENVS,
+    DEFAULT_NAVIGATION_NUM_ENVS,
     agent_label,
     evaluate_on_split,
     navigation_checkpoint,
@@ -137,7 +137,7 @@ def select_and_test(
     settings = {
         "episodes": episodes,
         "explore": explore,
-        "num_envs": DEFAULT_NUM_ENVS if num_envs is None else num_envs,
+        "num_envs": DEFAULT_NAVIGATION_NUM_ENVS if num_envs is None else num_envs,
         "seed": seed,
         "overrides": env_config,
         "progress": progress,
