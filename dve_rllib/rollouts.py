@@ -161,7 +161,7 @@ def play_episodes(
                         progress(len(records), num_episodes)
             states[v] = {k: state_out[k][row] for k in state_out}
             obs[v] = next_obs
-        for v in lanes.started(steps, rows, played, quotas, obs, seed):
+        for v in lanes.started(steps, rows, played, quotas, obs):
             states[v] = {k: t.clone() for k, t in initial.items()}
             if played[v] < quotas[v]:
                 recorder.begin(v, played[v])
@@ -207,7 +207,7 @@ class _VectorEnv:
     def in_episode(self, lane: int) -> bool:
         return not self._autoreset[lane]
 
-    def started(self, steps, rows, played, quotas, obs, seed) -> list[int]:
+    def started(self, steps, rows, played, quotas, obs) -> list[int]:
         """The sub-envs whose autoreset step this was: they show a new episode's first frame."""
         started = [int(v) for v in np.flatnonzero(self._autoreset)]
         self._autoreset = self._done
@@ -235,7 +235,7 @@ class _EnvList:
     def in_episode(self, lane: int) -> bool:
         return True
 
-    def started(self, steps, rows, played, quotas, obs, seed) -> list[int]:
+    def started(self, steps, rows, played, quotas, obs) -> list[int]:
         """The envs whose episode ended and that have more to play: reset, without a seed."""
         started = []
         for (_, _, terminated, truncated, _), v in zip(steps, rows, strict=True):

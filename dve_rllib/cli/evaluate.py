@@ -54,7 +54,7 @@ examples:
   rllib evaluate results/x/checkpoint_000100 --levels train --per-level --gif alpha.gif
   rllib evaluate results/nav/DVEIMPALA_navigation_00000/checkpoint_000010 --split test --out test.json
 """
-#: NavigationEnv's evaluation splits (navigation.evaluate.EVAL_SPLITS; not imported: it loads gymnasium).
+#: NavigationEnv's evaluation splits (navigation.evaluate.EVAL_SPLITS; not imported: gymnasium).
 SPLITS = ("val", "test")
 
 
