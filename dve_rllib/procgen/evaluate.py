@@ -18,6 +18,8 @@ from dve_rllib.analysis.errors import AnalysisError, require_positive
 from dve_rllib.procgen.env import ProcgenVectorEnv, evaluation_env_config
 from dve_rllib.rollouts import Agent, EpisodeRecorder, play_episodes
 
+# torch and RLlib are heavy: imported inside the methods that play.
+
 #: The level sets of a DVEPPO agent: its training levels, or the disjoint unseen test levels.
 LEVEL_SETS = ("train", "test")
 
@@ -59,9 +61,6 @@ class EpisodeRecord:
     @property
     def length(self) -> int:
         return int(self.rewards.shape[0])
-
-
-# torch and RLlib are heavy: imported inside the methods that play.
 
 
 class ProcgenRecorder(EpisodeRecorder):
