@@ -69,6 +69,7 @@ def agent_label(info: CheckpointInfo) -> str:
 
 
 def navigation_checkpoint(checkpoint: str | os.PathLike | CheckpointInfo) -> CheckpointInfo:
+    """The checkpoint (or a trial's latest), read; AnalysisError unless a navigation DVE one."""
     info = (
         checkpoint
         if isinstance(checkpoint, CheckpointInfo)
@@ -288,6 +289,7 @@ def evaluate_on_split(
     progress: Progress | None,
     agent: Any = None,
 ) -> dict[str, Any]:
+    """:func:`evaluate_navigation`'s report of a read checkpoint, written nowhere."""
     env_config = _split_scenes(
         navigation_env_config(info.config, split, seed=seed, overrides=overrides)
     )

@@ -102,9 +102,9 @@ def select_and_test(
     """SAVN's ``full_eval`` per trial: every checkpoint on val, the best one on test.
 
     Each of ``trial_dirs`` (trial or experiment directories, see
-    :func:`find_checkpointed_trials`) gives one row: all its checkpoints evaluated on val
-    (:func:`evaluate_navigation`'s episodes, seed and settings, so all
-    checkpoints and trials see the same episodes), the best by success
+    :func:`find_checkpointed_trials`) gives one row: all its checkpoints
+    evaluated on val (``evaluate_navigation``'s episodes, seed and settings,
+    so all checkpoints and trials see the same episodes), the best by success
     (ties: SPL, then the earliest) evaluated on test. ``labels`` replace the
     rows' labels (default: :func:`agent_label`, made unique with the trial
     name). Writes ``out/navigation_select.json`` (every val result, the
