@@ -1,7 +1,7 @@
 """``rllib analyze true-values | clusters | aic | decompose | navigation-select``: the analyses.
 
 The commands of ``dve_rllib.analysis.true_values``, ``.value_clusters``,
-``.decomposition`` and ``.navigation_eval`` (SAVN's model selection). Each
+``.decomposition`` and ``dve_rllib.navigation.select`` (SAVN's model selection). Each
 writes its files (PNG, JSON, Markdown) into ``--out DIR``.
 
 Each command is one row of :data:`ANALYSES`: its name, help and description,
@@ -21,8 +21,8 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from dve_rllib.analysis.errors import AnalysisError
 from dve_rllib.analysis.mixtures import COVARIANCE_TYPES, DEFAULT_N_INIT  # numpy only
+from dve_rllib.checkpoint.loading import CheckpointError
 from dve_rllib.cli import common
 
 TRUE_VALUES_DESCRIPTION = """\
@@ -447,7 +447,7 @@ ANALYSES: tuple[Analysis, ...] = (
                 "from the variant, e.g. A3C, Dynamic A3C (Sparse DVE))",
             ),
         ),
-        function="dve_rllib.navigation.evaluate:select_and_test",
+        function="dve_rllib.navigation.select:select_and_test",
         positional=("trials", "out"),
         keywords={
             "episodes": "episodes",
@@ -527,7 +527,7 @@ def _loaded_checkpoints(args: argparse.Namespace) -> list[Path]:
     if getattr(args, "checkpoint", None) is not None:
         try:
             checkpoint = resolve_checkpoint(args.checkpoint)
-        except AnalysisError:
+        except CheckpointError:
             return []
         return [checkpoint] if (checkpoint / ctor_file_name()).is_file() else []
     return [c for path in getattr(args, "trials", None) or () for c in checkpoints_under(path)]
