@@ -1324,24 +1324,16 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
         raise
 
 
-def _model_key(model_config: dict[str, Any], key: str) -> Any:
-    """A model_config key of a report, also under its name before 0.1.0 (older reports)."""
-    from dve_rllib.options import OLD_MODEL_CONFIG_KEYS
-
-    old = {new: old for old, new in OLD_MODEL_CONFIG_KEYS.items()}[key]
-    return model_config.get(key, model_config.get(old))
-
-
 def format_table(report: dict[str, Any]) -> str:
     s, p = report["setting"], report["phases_median_s"]
     lines = [
         f"roofline: F = {s['envs']} envs x {s['steps']} steps = {s['frames']} frames, "
         f"{s['epochs']} epoch(s) x {s['minibatches']} minibatches of {s['minibatch_frames']}, "
         f"seq_len {s['seq_len']}, dtype {s['dtype']}, {s['threads']} threads, "
-        f"value_head {_model_key(s['model_config'], 'dve_value_head')}"
+        f"value_head {s['model_config'].get('dve_value_head')}"
         + (
-            f" (N_b {_model_key(s['model_config'], 'dve_num_heads')})"
-            if _model_key(s["model_config"], "dve_value_head") == "dve"
+            f" (N_b {s['model_config'].get('dve_num_heads')})"
+            if s["model_config"].get("dve_value_head") == "dve"
             else ""
         )
         + (", channels_last" if s["channels_last"] else ""),

@@ -81,32 +81,6 @@ MODULE_DEFAULTS: dict[str, Any] = {
     "values_from_rollout": False,
 }
 
-#: model_config keys renamed in 0.1.0 (old -> new); checkpoints saved before carry
-#: the old ones, which the RLModule still reads.
-OLD_MODEL_CONFIG_KEYS: dict[str, str] = {
-    "value_head": "dve_value_head",
-    "num_value_heads": "dve_num_heads",
-    "mu_input": "dve_mu_input",
-    "values_in_rollout": "values_from_rollout",
-}
-
-#: ``.dve(...)`` arguments renamed in 0.1.0 (old -> new); the old ones still work,
-#: with a DeprecationWarning.
-OLD_DVE_ARGUMENTS: dict[str, str] = {
-    "value_head": "dve_value_head",
-    "num_heads": "dve_num_heads",
-    "mu_input": "dve_mu_input",
-    "k1": "dve_k1",
-    "k2": "dve_k2",
-    "cc_schedule": "dve_cc_schedule",
-    "cc_after_env_steps": "dve_cc_after_env_steps",
-    "plateau_window_env_steps": "dve_plateau_window_env_steps",
-    "plateau_min_growth": "dve_plateau_min_growth",
-    "plateau_patience": "dve_plateau_patience",
-    "plateau_min_env_steps": "dve_plateau_min_env_steps",
-}
-
-
 #: What ``resolve_options`` does with a key that has no default.
 UNKNOWN_KEYS = ("raise", "drop", "keep")
 
@@ -137,7 +111,6 @@ def resolve_options(
     *,
     unknown: str = "raise",
     message: Callable[[list[Any]], str] | None = None,
-    renamed: Mapping[str, str] | None = None,
 ) -> dict[str, Any]:
     """``defaults`` updated with ``given``, after the keys that have no default are handled.
 
@@ -154,9 +127,6 @@ def resolve_options(
             keys; a "did you mean" hint for the first of them is appended.
             The default, ``"config keys [...]: allowed are ..."``, is the
             backends' message.
-        renamed: Old names of options, ``{old: new}``: a value set under an
-            old name moves to the new one (one set under the new name wins),
-            before unknown keys are looked for.
 
     Returns:
         A new dict: every key of ``defaults`` (plus, with "keep", the unknown ones).
@@ -166,10 +136,6 @@ def resolve_options(
     if dataclasses.is_dataclass(given) and not isinstance(given, type):
         given = dataclasses.asdict(given)
     given = dict(given or {})
-    for old, new in (renamed or {}).items():
-        if old in given:
-            value = given.pop(old)
-            given.setdefault(new, value)
     extra = sorted(set(given) - set(defaults))
     if extra and unknown == "raise":
         text = (

@@ -34,13 +34,6 @@ def test_unknown_keys_raise_with_a_suggestion_or_are_dropped_or_kept():
         resolve_options({}, DEFAULTS, unknown="ignore")
 
 
-def test_old_names_move_to_new_ones_and_a_new_name_wins():
-    renamed = {"width": "frame_width"}
-    assert resolve_options({"width": 8}, DEFAULTS, renamed=renamed)["frame_width"] == 8
-    both = {"width": 8, "frame_width": 16}
-    assert resolve_options(both, DEFAULTS, renamed=renamed)["frame_width"] == 16
-
-
 def test_a_dataclass_is_read_as_its_fields():
     @dataclasses.dataclass
     class Config:

@@ -16,19 +16,8 @@ from ray.rllib.algorithms.algorithm_config import NotProvided
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from dve_rllib.algorithms.cc_schedule import CCSchedule, PlateauRule
-from dve_rllib.algorithms.config_checks import (
-    check_owned_model_keys,
-    is_finite_number,
-    renamed_arguments,
-)
-from dve_rllib.options import (
-    DVE_DEFAULTS,
-    MU_INPUTS,
-    OLD_DVE_ARGUMENTS,
-    SCHEDULES,
-    VALUE_HEADS,
-    is_int,
-)
+from dve_rllib.algorithms.config_checks import check_owned_model_keys, is_finite_number
+from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, SCHEDULES, VALUE_HEADS, is_int
 
 
 class DVEConfigMixin:
@@ -62,7 +51,6 @@ class DVEConfigMixin:
         dve_plateau_min_growth: float | None = NotProvided,
         dve_plateau_patience: int | None = NotProvided,
         dve_plateau_min_env_steps: int | None = NotProvided,
-        **deprecated_arguments,
     ):
         """Sets the DVE options (defaults in :data:`dve_rllib.options.DVE_DEFAULTS`).
 
@@ -86,12 +74,7 @@ class DVEConfigMixin:
                 switch L_CC on.
             dve_plateau_min_env_steps: for "plateau": the earliest env step of
                 the switch.
-            **deprecated_arguments: the names before 0.1.0 (``num_heads``,
-                ``k1``, ``cc_schedule``, ...: the same without ``dve_``), with a
-                DeprecationWarning.
         """
-        if deprecated_arguments:
-            self.dve(**renamed_arguments(deprecated_arguments, OLD_DVE_ARGUMENTS, ".dve"))
         if dve_value_head is not NotProvided:
             self.dve_value_head = dve_value_head
         if dve_num_heads is not NotProvided:

@@ -90,7 +90,7 @@ from dve_rllib.models.columns import DVEColumns
 from dve_rllib.models.encoders import ImpalaCNN, MLPEncoder, NavigationEncoder
 from dve_rllib.models.precision import COMPUTE_DTYPES
 from dve_rllib.models.value_heads import DVEValueHead
-from dve_rllib.options import MODULE_DEFAULTS, MU_INPUTS, OLD_MODEL_CONFIG_KEYS, VALUE_HEADS
+from dve_rllib.options import MODULE_DEFAULTS, MU_INPUTS, VALUE_HEADS
 
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "encoder": "auto",
@@ -130,10 +130,8 @@ def resolve_model_config(model_config: dict[str, Any] | None) -> dict[str, Any]:
         model_config = dataclasses.asdict(model_config)
     from dve_rllib.options import resolve_options
 
-    # RLlib's DefaultModelConfig keys are kept; a key's new name wins over its old one.
-    cfg = resolve_options(
-        model_config, DEFAULT_MODEL_CONFIG, unknown="keep", renamed=OLD_MODEL_CONFIG_KEYS
-    )
+    # RLlib's DefaultModelConfig keys are kept.
+    cfg = resolve_options(model_config, DEFAULT_MODEL_CONFIG, unknown="keep")
     for key, allowed in _CHOICES.items():
         if cfg[key] not in allowed:
             raise ValueError(f"model_config[{key!r}] = {cfg[key]!r}; allowed: {list(allowed)}")

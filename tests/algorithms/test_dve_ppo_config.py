@@ -6,7 +6,7 @@ from dve_rllib import DVEPPO, DVEPPOConfig, PPO2Config
 from dve_rllib.algorithms.dve_learners import DVEPPOTorchLearner
 from dve_rllib.algorithms.ppo2_learner import PPO2TorchLearner
 from dve_rllib.models.actor_critic import ActorCriticRLModule
-from dve_rllib.options import DVE_DEFAULTS, OLD_DVE_ARGUMENTS, PPO2_DEFAULTS
+from dve_rllib.options import DVE_DEFAULTS, PPO2_DEFAULTS
 
 
 def test_dve_builder_sets_the_dve_fields_and_the_model_config():
@@ -31,18 +31,9 @@ def test_every_option_has_one_name_setter_attribute_and_default():
     setter_args = DVEPPOConfig.dve.__code__.co_varnames
     assert set(DVE_DEFAULTS) <= set(setter_args)
     assert set(PPO2_DEFAULTS) <= set(PPO2Config.training.__code__.co_varnames)
-    # The old short names map onto the same options.
-    assert set(OLD_DVE_ARGUMENTS.values()) == set(DVE_DEFAULTS)
 
 
-def test_old_dve_arguments_still_work_with_a_deprecation_warning():
-    with pytest.warns(
-        DeprecationWarning,
-        match=r"\.dve\(num_heads=\.\.\.\) is deprecated; use "
-        r"\.dve\(dve_num_heads=\.\.\.\)",
-    ):
-        config = DVEPPOConfig().dve(num_heads=4, k1=0.3, dve_k2=2.0)
-    assert (config.dve_num_heads, config.dve_k1, config.dve_k2) == (4, 0.3, 2.0)
+def test_an_unknown_dve_argument_is_refused():
     with pytest.raises(TypeError, match="unexpected keyword argument 'nope'"):
         DVEPPOConfig().dve(nope=1)
 
@@ -107,19 +98,7 @@ def test_invalid_dve_options_raise_value_error_naming_the_option(options, messag
 
 
 def test_dve_keys_in_model_config_are_refused():
-    config = (
-        DVEPPOConfig().environment("CartPole-v1").rl_module(model_config={"num_value_heads": 5})
-    )
-    with pytest.raises(ValueError, match="num_value_heads.*dve_num_heads"):
-        config.validate()
-    config = (
-        DVEPPOConfig()
-        .environment("CartPole-v1")
-        .rl_module(model_config={"values_in_rollout": False})
-    )
-    with pytest.raises(ValueError, match="values_in_rollout.*values_from_rollout"):
-        config.validate()
-    # Under the new names: a value other than the option's is refused, the same one is not.
+    # A value other than the option's is refused, the same one is not.
     config = DVEPPOConfig().environment("CartPole-v1").rl_module(model_config={"dve_num_heads": 5})
     with pytest.raises(ValueError, match=r"dve_num_heads.*\.dve\(dve_num_heads=\.\.\.\)"):
         config.validate()

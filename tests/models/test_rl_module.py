@@ -144,9 +144,6 @@ def test_model_config_defaults_are_exposed_for_rllib_connectors():
         ({"encoder": "resnet"}, "encoder"),
         ({"cnn_compute_dtype": "float16"}, "cnn_compute_dtype"),
         ({"values_from_rollout": "yes"}, "values_from_rollout"),
-        # The old names are still read, so their bad values are refused too.
-        ({"num_value_heads": 0}, "dve_num_heads"),
-        ({"value_head": "gmm"}, "dve_value_head"),
         ({"value_pass_chunk_frames": 0}, "value_pass_chunk_frames"),
     ],
 )
@@ -201,20 +198,6 @@ def test_values_from_rollout_keeps_the_critic_on_env_runners_and_returns_v():
     plain = make_module(dve_value_head="dve", inference_only=True)
     assert not hasattr(plain, "_value_head")
     assert Columns.VF_PREDS not in plain.forward_exploration(batch)
-
-
-def test_old_model_config_keys_are_still_read():
-    # A checkpoint saved before the rename carries the old keys.
-    old = make_module(value_head="dve", num_value_heads=2, mu_input="cnn", values_in_rollout=True)
-    new = make_module(
-        dve_value_head="dve", dve_num_heads=2, dve_mu_input="cnn", values_from_rollout=True
-    )
-    assert old.model_config == new.model_config
-    assert old._value_head.num_heads == 2 and old._value_head.mu.in_features == 32
-    assert "num_value_heads" not in old.model_config
-    # The new name wins over the old one.
-    both = make_module(dve_value_head="dve", dve_num_heads=4, num_value_heads=2)
-    assert both._value_head.num_heads == 4
 
 
 def test_module_defaults_come_from_the_options_table():
