@@ -59,21 +59,7 @@ SAVN_MODULE = "tests/navigation/savn/test_module.py"
 NAV_MODEL = "tests/navigation/test_navigation_module.py"
 PADDING = "tests/connectors/test_observation_padding.py"
 
-_IMPALA_LOSS = '''    """IMPALA's V-trace actor-critic loss + L_CC when it is on."""
-
-    @override(IMPALATorchLearner)
-    def compute_loss_for_module(
-        self,
-        *,
-        module_id: ModuleID,
-        config: Any,
-        batch: dict[str, Any],
-        fwd_out: dict[str, TensorType],
-    ) -> TensorType:
-        loss = super().compute_loss_for_module(
-            module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
-        )
-        return self.add_cc_loss(module_id, config, batch, fwd_out, loss)'''
+_IMPALA_LEARNER = "class DVEIMPALATorchLearner(PhaseTimersMixin, CCLossMixin, IMPALATorchLearner):"
 
 FAULTS: tuple[Fault, ...] = (
     Fault(
@@ -182,15 +168,13 @@ FAULTS: tuple[Fault, ...] = (
     Fault(
         "impala_cc_missing",
         "dve_rllib/algorithms/dve_learners.py",
-        _IMPALA_LOSS,
-        _IMPALA_LOSS.replace(
-            "return self.add_cc_loss(module_id, config, batch, fwd_out, loss)", "return loss"
-        ),
+        _IMPALA_LEARNER,
+        _IMPALA_LEARNER.replace("CCLossMixin, ", ""),
         (
             f"{LEARNERS}::test_impala_learner_adds_l_cc_to_the_v_trace_loss_when_on",
             f"{LEARNERS}::test_impala_l_cc_changes_the_gradient",
         ),
-        "DVEIMPALA's learner returns IMPALA's loss without L_CC",
+        "DVEIMPALA's learner is IMPALA's without the L_CC mixin",
     ),
     Fault(
         "partitions_overlap",

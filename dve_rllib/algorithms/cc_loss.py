@@ -1,14 +1,8 @@
 """The learner side of L_CC, for any RLlib torch learner: the term, its switch, its metrics.
 
-:class:`CCLossMixin` goes in front of an RLlib torch learner
-(``DVEPPOTorchLearner``, ``DVEIMPALATorchLearner`` in ``dve_learners.py``);
-the learner's ``compute_loss_for_module`` returns ``self.add_cc_loss(...)``
-of its base learner's loss. Whether L_CC is on is decided by the schedule
-(:class:`~dve_rllib.algorithms.cc_schedule.CCSchedule`, owned by the
-algorithm, :class:`~dve_rllib.algorithms.dve_algorithm.DVEAlgorithmMixin`)
-and pushed here with :meth:`CCLossMixin.set_cc_state`, from the algorithm's
-setup on; a learner starts with the schedule's state at step 0. The
-confusion/contribution metrics are logged whether L_CC is on or not.
+:class:`CCLossMixin` goes in front of an RLlib torch learner: its
+``compute_loss_for_module`` is the base learner's loss plus L_CC when the
+algorithm's schedule (pushed with :meth:`CCLossMixin.set_cc_state`) says so.
 """
 
 from __future__ import annotations
@@ -17,6 +11,8 @@ from typing import Any
 
 import torch
 from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.torch.torch_learner import TorchLearner
+from ray.rllib.utils.annotations import override
 from ray.rllib.utils.typing import ModuleID, TensorType
 
 from dve_rllib.losses import confusion, confusion_contribution_loss, contribution, head_usage
@@ -32,7 +28,10 @@ DVE_HEAD_USAGE = "dve_head_usage_{}"
 
 
 class CCLossMixin:
-    """Adds k1 * E[log delta] + k2 * E[log sum rho^2] to a learner's loss when L_CC is on."""
+    """Adds k1 * E[log delta] + k2 * E[log sum rho^2] to a learner's loss when L_CC is on.
+
+    The confusion/contribution metrics are logged whether L_CC is on or not.
+    """
 
     def build(self) -> None:
         super().build()
@@ -50,6 +49,21 @@ class CCLossMixin:
 
     def get_cc_state(self) -> tuple[bool, int]:
         return self._cc_active, self._cc_switch_env_step
+
+    @override(TorchLearner)
+    def compute_loss_for_module(
+        self,
+        *,
+        module_id: ModuleID,
+        config: Any,
+        batch: dict[str, Any],
+        fwd_out: dict[str, TensorType],
+    ) -> TensorType:
+        """The base learner's loss (``super()``) + L_CC when it is on."""
+        loss = super().compute_loss_for_module(
+            module_id=module_id, config=config, batch=batch, fwd_out=fwd_out
+        )
+        return self.add_cc_loss(module_id, config, batch, fwd_out, loss)
 
     def add_cc_loss(
         self,

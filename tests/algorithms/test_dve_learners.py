@@ -13,7 +13,7 @@ import torch
 from ray.rllib.algorithms.impala.torch.impala_torch_learner import IMPALATorchLearner
 
 from dve_rllib import DVEIMPALAConfig
-from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS, DVE_CONFUSION
+from dve_rllib.algorithms.cc_loss import DVE_CC_ACTIVE, DVE_CC_LOSS, DVE_CONFUSION, CCLossMixin
 from dve_rllib.algorithms.dve_learners import DVEIMPALATorchLearner, DVEPPOTorchLearner
 from dve_rllib.algorithms.ppo2_learner import PPO2TorchLearner
 from dve_rllib.losses import confusion, confusion_contribution_loss
@@ -177,8 +177,10 @@ def test_impala_l_cc_changes_the_gradient(impala_learner_and_batch):
 
 
 def test_both_dve_learners_add_the_term_in_the_same_way():
+    assert "compute_loss_for_module" in vars(CCLossMixin)
     for cls in (DVEPPOTorchLearner, DVEIMPALATorchLearner):
-        assert "compute_loss_for_module" in vars(cls)
+        assert issubclass(cls, CCLossMixin)
+        assert "compute_loss_for_module" not in vars(cls)
         assert "add_cc_loss" not in vars(cls) and "build" not in vars(cls)
 
 
