@@ -1,11 +1,9 @@
-"""The DVE options of any algorithm config: the critic, L_CC's weights and its schedule.
+"""DVEConfigMixin: the DVE options of any algorithm config: the critic, L_CC's weights, its schedule.
 
-:class:`DVEConfigMixin` goes in front of an RLlib ``AlgorithmConfig``
-subclass (``DVEPPOConfig(DVEConfigMixin, PPO2Config)``,
-``DVEIMPALAConfig(DVEConfigMixin, IMPALAConfig)``): it adds the ``dve_``
-fields, their ``.dve(...)`` setter and checks, the project's RLModule as the
-default module, and the schedule object that the algorithm owns. Everything
-else stays RLlib's own configuration.
+Goes in front of an RLlib ``AlgorithmConfig`` (``DVEPPOConfig``,
+``DVEIMPALAConfig``): the ``dve_`` fields, ``.dve(...)`` and its checks, the
+project's RLModule, the schedule the algorithm owns, and the DVE callbacks
+(:data:`DVE_CALLBACKS`) in front of the user's.
 """
 
 from __future__ import annotations
@@ -13,11 +11,24 @@ from __future__ import annotations
 from typing import Any
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
+from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils import force_list
 
 from dve_rllib.algorithms.cc_schedule import CCSchedule, PlateauRule
 from dve_rllib.algorithms.config_checks import check_owned_model_keys, is_finite_number
+from dve_rllib.algorithms.efficiency_metrics import NavigationEfficiencyMetrics
+from dve_rllib.algorithms.env_runner_watchdog import EnvRunnerWatchdog
 from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, SCHEDULES, VALUE_HEADS, is_int
+
+#: The callbacks of every DVE algorithm, run before the user's (``config.callbacks(...)``).
+DVE_CALLBACKS = (EnvRunnerWatchdog, NavigationEfficiencyMetrics)
+
+
+def with_dve_callbacks(callbacks_class) -> list:
+    """DVE_CALLBACKS, then the user's callback classes (RLlib's empty default dropped)."""
+    given = [c for c in force_list(callbacks_class) if c is not RLlibCallback]
+    return [*DVE_CALLBACKS, *(c for c in given if c not in DVE_CALLBACKS)]
 
 
 class DVEConfigMixin:
@@ -25,6 +36,7 @@ class DVEConfigMixin:
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
+        self.callbacks_class = with_dve_callbacks(self.callbacks_class)
         self.dve_value_head = DVE_DEFAULTS["dve_value_head"]
         self.dve_num_heads = DVE_DEFAULTS["dve_num_heads"]
         self.dve_mu_input = DVE_DEFAULTS["dve_mu_input"]
@@ -97,6 +109,13 @@ class DVEConfigMixin:
             self.dve_plateau_patience = dve_plateau_patience
         if dve_plateau_min_env_steps is not NotProvided:
             self.dve_plateau_min_env_steps = dve_plateau_min_env_steps
+        return self
+
+    def callbacks(self, callbacks_class=NotProvided, **kwargs):
+        """RLlib's ``callbacks()``; a ``callbacks_class`` runs after :data:`DVE_CALLBACKS`."""
+        super().callbacks(callbacks_class=callbacks_class, **kwargs)
+        if callbacks_class is not NotProvided:
+            self.callbacks_class = with_dve_callbacks(self.callbacks_class)
         return self
 
     def validate(self) -> None:

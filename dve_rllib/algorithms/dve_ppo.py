@@ -1,13 +1,5 @@
 """DVEPPOConfig and DVEPPO: PPO (ppo2's details) with the DVE critic and the L_CC schedule.
 
-``DVEPPOConfig`` is a :class:`~dve_rllib.algorithms.ppo2.PPO2Config` (RLlib's
-PPOConfig + ppo2's loss options, the paper's baseline) with the DVE options of
-:class:`~dve_rllib.algorithms.dve_config.DVEConfigMixin` (all named ``dve_*``,
-set with ``.dve(...)``); everything else is RLlib's own configuration. Its
-default RLModule is :class:`ActorCriticRLModule` (IMPALA CNN-LSTM for frames,
-MLP-LSTM for vectors) and its learner is
-:class:`~dve_rllib.algorithms.dve_learners.DVEPPOTorchLearner`.
-
 Three variants, as in the paper (``dve_rllib.variants``):
 
 - PPO baseline: ``.dve(dve_value_head="scalar")`` (N_b = 1, L_CC off).
@@ -22,7 +14,9 @@ from ray.rllib.utils.annotations import override
 
 from dve_rllib.algorithms.dve_algorithm import DVEAlgorithmMixin
 from dve_rllib.algorithms.dve_config import DVEConfigMixin
+from dve_rllib.algorithms.dve_learners import DVEPPOTorchLearner
 from dve_rllib.algorithms.ppo2 import PPO2Config
+from dve_rllib.checkpoint.signing import SignedCheckpointMixin
 
 
 class DVEPPOConfig(DVEConfigMixin, PPO2Config):
@@ -43,17 +37,11 @@ class DVEPPOConfig(DVEConfigMixin, PPO2Config):
 
     @override(PPO2Config)
     def get_default_learner_class(self):
-        from dve_rllib.algorithms.dve_learners import DVEPPOTorchLearner
-
         return DVEPPOTorchLearner
 
 
-class DVEPPO(DVEAlgorithmMixin, PPO):
-    """PPO whose learners add L_CC, switched on by the configured schedule.
-
-    The schedule, its checkpointed state and the ``dve`` results come from
-    :class:`DVEAlgorithmMixin`, shared with :class:`DVEIMPALA`.
-    """
+class DVEPPO(SignedCheckpointMixin, DVEAlgorithmMixin, PPO):
+    """PPO whose learners add L_CC, switched on by the configured schedule; signed saves."""
 
     @classmethod
     @override(PPO)

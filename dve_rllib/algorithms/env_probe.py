@@ -1,15 +1,8 @@
 """Creating one env as RLlib's env runners do, to learn the error they only logged.
 
-When a remote env runner cannot create or reset its env, RLlib 2.60 logs
-the env's error and goes on: with restart_failed_env_runners (the default)
-the runner is restarted, an asynchronous algorithm (IMPALA) iterates at 0
-env steps, and a trial that does fail reports something unrelated (an
-IndexError in EnvRunnerGroup.get_spaces). Creating and resetting one env
-again, as a Ray task where the env runners ran, fails with the env's own
-error. Used while training (``DVEAlgorithmMixin``, which then fails the
-trial with it) and at the end of a run (``rllib train``'s report of a failed
-trial). Ray is imported inside the functions: ``dve_rllib.procgen`` stays free
-of it.
+Run as a Ray task where the env runners ran; used while training
+(``EnvRunnerWatchdog``) and in ``rllib train``'s report of a failed trial.
+Ray is imported inside the functions (``tests/test_imports.py``).
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """The signed manifest of a checkpoint: every file's SHA-256 and an HMAC over them.
 
-A checkpoint is code: RLlib's files are pickles, and unpickling one runs
-whatever it names. The project's algorithms sign what they save
-(:func:`write_manifest`, called by ``DVEAlgorithmMixin.save_to_path``), keyed
-with this machine's checkpoint key, a private file like Ray's auth token;
-``dve_rllib.checkpoint.loading.verify_checkpoint`` checks the manifest
-before anything is unpickled. Plain Python (no Ray), below both the
-algorithms and the analyses, so that training does not import the analyses.
+:func:`write_manifest` signs a checkpoint with this machine's checkpoint key
+(``SignedCheckpointMixin`` in ``signing.py`` calls it after every save);
+``loading.py`` checks it before anything is unpickled. Plain Python, no Ray.
+Why a checkpoint is signed: docs/cli.md, "Checkpoints are code".
 """
 
 from __future__ import annotations

@@ -157,7 +157,7 @@ def _ranked(results: Sequence[Result], metric: str, mode: str) -> list[Result]:
 
 
 def _print_failure(spec: ExperimentSpec, result: Result, trial_config: dict) -> None:
-    from dve_rllib.algorithms.dve_algorithm import NoEnvRunnerError
+    from dve_rllib.algorithms.env_runner_watchdog import NoEnvRunnerError
 
     cause = root_cause(result.error)
     # A remote env runner that cannot create its env makes RLlib fail the

@@ -280,13 +280,13 @@ def test_env_runners_whose_env_cannot_start_end_the_run_with_the_envs_error(ray_
     The driver's env_config check passes (Fridge is a kitchen target); the
     env's first reset raises, so the one env runner never samples. RLlib
     only logs that and IMPALA would iterate at 0 env steps for ever; the
-    algorithm's NoEnvRunnerError (after NO_ENV_RUNNER_LIMIT_S) ends the
+    watchdog's NoEnvRunnerError (after NO_ENV_RUNNER_LIMIT_S) ends the
     trial, and the summary names the env's own ValueError. The stop
     condition is far away, so only the bound can end the run.
     """
     import time
 
-    from dve_rllib.algorithms.dve_algorithm import NO_ENV_RUNNER_LIMIT_S
+    from dve_rllib.algorithms.env_runner_watchdog import NO_ENV_RUNNER_LIMIT_S
 
     spec = {
         "nav-no-target": {

@@ -76,10 +76,10 @@ def test_impala_whose_env_runners_always_fail_ends_with_the_envs_error(
     """
     import time
 
-    from dve_rllib.algorithms import dve_algorithm
+    from dve_rllib.algorithms import env_runner_watchdog
 
     limit = 8.0
-    monkeypatch.setattr(dve_algorithm, "NO_ENV_RUNNER_LIMIT_S", limit)
+    monkeypatch.setattr(env_runner_watchdog, "NO_ENV_RUNNER_LIMIT_S", limit)
     config = (
         tiny_dveimpala_config(
             seed=5,
@@ -94,14 +94,14 @@ def test_impala_whose_env_runners_always_fail_ends_with_the_envs_error(
     try:
         started = time.monotonic()
         results = []
-        with pytest.raises(dve_algorithm.NoEnvRunnerError) as caught:
+        with pytest.raises(env_runner_watchdog.NoEnvRunnerError) as caught:
             for _ in range(300):  # far more iterations than the bound allows
                 results.append(algo.train())
         took = time.monotonic() - started
     finally:
         algo.stop()
     assert all(r["env_runners"].get("num_env_steps_sampled_lifetime", 0) == 0 for r in results)
-    assert len(results) + 1 >= dve_algorithm.NO_ENV_RUNNER_MIN_ITERATIONS
+    assert len(results) + 1 >= env_runner_watchdog.NO_ENV_RUNNER_MIN_ITERATIONS
     # The clock starts in the build; the bound plus one iteration (1 s) and the env probe.
     assert limit - 5 <= took <= limit + 30, took
     message = str(caught.value)
