@@ -1,35 +1,11 @@
-"""When the confusion-contribution loss L_CC is switched on (paper sec. 4.2 and 6).
+"""CCSchedule: when the confusion-contribution loss L_CC is switched on (paper sec. 4.2 and 6).
 
-Plain python, no RLlib: the algorithm feeds one observation per training
-iteration (env steps sampled in it, smoothed mean episode length) and reads
-``active``; the state is a small dict saved in checkpoints.
-
-Schedules:
-
-- ``"off"``: never (plain DVE).
-- ``"always"``: from the first update (class-1 games: CoinRun, CaveFlyer,
-  Climber, Jumper).
-- ``"after"``: once ``after_env_steps`` env steps were sampled (class-2 games:
-  Plunder, DodgeBall, FruitBot, StarPilot, after a DVE pre-training phase).
-- ``"plateau"``: once the growth of the mean episode length levels off, the
-  paper's criterion for "the state space is sufficiently explored" (footnote
-  in sec. 4.2: "avg. episode length plateaus / starts decreasing").
-
-The plateau rule. Let L(s) be the smoothed mean episode length reported at
-env step s. At each iteration, with L_then the last length reported at least
-``window_env_steps`` earlier, the relative growth is
-
-    g = (L(s) - L_then) / max(L_then, 1).
-
-An iteration with g <= ``min_growth`` counts as flat; the schedule switches on
-after ``patience`` consecutive flat iterations, and never before
-``min_env_steps``. A decreasing length (g < 0) is flat too. Iterations without
-a finished episode (L undefined) are skipped.
-
-The schedule counts env steps itself, from the per-iteration counts, instead
-of reading RLlib's lifetime counter: under a Tune restore RLlib does not
-restore that counter (ray issue #53877), and a switch decided on it would
-re-fire or be delayed after a restore.
+Plain Python: the algorithm feeds one observation per training iteration (env
+steps sampled in it, smoothed mean episode length) and reads ``active``; the
+state is a small dict saved in checkpoints. ``"off"``: never; ``"always"``:
+from the first update; ``"after"``: once ``after_env_steps`` env steps were
+sampled; ``"plateau"``: once the mean episode length levels off (the rule,
+and why the schedule counts env steps itself: docs/model.md).
 """
 
 from __future__ import annotations
@@ -46,7 +22,7 @@ __all__ = ["SCHEDULES", "CCSchedule", "PlateauRule"]
 
 @dataclass
 class PlateauRule:
-    """Parameters of the ``plateau`` schedule (see the module docstring)."""
+    """Parameters of the ``plateau`` schedule (the rule: docs/model.md)."""
 
     window_env_steps: int = DVE_DEFAULTS["dve_plateau_window_env_steps"]
     min_growth: float = DVE_DEFAULTS["dve_plateau_min_growth"]

@@ -1,16 +1,9 @@
 """ppo2's minibatches: each epoch, the train batch in exactly ``num_minibatches`` parts.
 
-RLlib's ``MiniBatchCyclicIterator`` slices ``minibatch_size`` timesteps at a
-time and starts a new epoch whenever it wraps around the batch. PPO's learner
-pipeline appends a phantom step (for the bootstrap value; loss mask False) to
-every episode chunk, so a train batch of 2048 env steps in ~32 chunks holds
-~2080 steps, and minibatch_size 512 then gives 5 SGD steps per epoch, the
-fifth on data of the same epoch again (measured on CoinRun: 5 updates, +25%
-learner time per epoch). ppo2 (Cobbe et al.'s PPO) takes ``nminibatches``
-steps per epoch, each on a disjoint part of the shuffled batch. This iterator
-does that: per epoch (reshuffled, when asked, after the first), the batch's
-rows (sequences of a zero-padded recurrent batch, else timesteps) split into
-``num_minibatches`` contiguous parts of equal size +- 1 (``np.array_split``).
+Per epoch (reshuffled, when asked, after the first) the batch's rows
+(sequences of a zero-padded recurrent batch, else timesteps) split into
+``num_minibatches`` contiguous parts of equal size +- 1, in place of RLlib's
+cyclic iterator (why: docs/ppo2.md, "epochs and minibatches").
 """
 
 from __future__ import annotations

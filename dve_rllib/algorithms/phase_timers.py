@@ -1,14 +1,9 @@
-"""Timers over the phases of a learner update, for any RLlib torch learner.
+"""PhaseTimersMixin: timers over the phases of a learner update, for any RLlib torch learner.
 
-:class:`PhaseTimersMixin` goes in front of an RLlib torch learner and logs
-``learners/__all_modules__/dve_timers/<phase>_s`` (seconds summed over one
-training iteration): the learner connector pipeline (episodes to the train
-batch, GAE included), and per minibatch the forward pass, the loss, the
-backward pass, the gradient clipping and the optimizer step.
-``benchmarks/throughput.py`` reads them. Under ``torch_compile_learner``
-only the connector is timed (a timer inside the compiled step would break
-its graph). Two of the timed methods are private Learner hooks (listed in
-``dve_rllib/rllib_private.py``).
+Logs ``learners/__all_modules__/dve_timers/<phase>_s`` (seconds summed over
+one training iteration) for each of :data:`LEARNER_PHASES`; under
+``torch_compile_learner`` only the learner connector (a timer inside the
+compiled step would break its graph).
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
 """PPO2Config: RLlib's PPO as the paper's baseline runs it (OpenAI baselines' ppo2).
 
-The paper trains all its variants with Cobbe et al. (2019)'s PPO, which is
-baselines' ppo2. Where RLlib's PPO differs, this config adds an option
-(defaults in :data:`dve_rllib.options.PPO2_DEFAULTS`): ``.training(
-value_clipping="ppo2", advantage_normalization="minibatch", adam_epsilon=1e-5,
-reward_normalization=True, reward_clip=10.0)`` (the first three are the
-defaults; reward normalisation is off by default, on in the ProcGen tuned
-examples). ``value_clipping="rllib"`` and ``advantage_normalization="batch"``
-give exactly RLlib's PPO loss. Its learner is
-:class:`~dve_rllib.algorithms.ppo2_learner.PPO2TorchLearner`; its default
-RLModule is the project's CNN-LSTM actor-critic with the scalar critic, the
-paper's PPO baseline. Nothing here is DVE: ``DVEPPOConfig`` adds that.
+Where RLlib's PPO differs from ppo2, an option of ``.training(...)``
+(defaults in :data:`dve_rllib.options.PPO2_DEFAULTS`; the differences:
+docs/ppo2.md). Nothing here is DVE: ``DVEPPOConfig`` adds that.
 
 Example::
 
@@ -64,17 +56,14 @@ class PPO2Config(PPOConfig):
                 vf_clip_param); "none": (V - R)^2.
             advantage_normalization: "minibatch" (default, ppo2) or "batch" (RLlib).
             adam_epsilon: Adam's epsilon (ppo2: 1e-5; torch's default 1e-8).
-            reward_normalization: baselines' VecNormalize reward scaling (running
-                std of each env's discounted return, gamma of this config); the
-                reported returns stay raw.
+            reward_normalization: baselines' VecNormalize reward scaling (gamma
+                of this config); the reported returns stay raw.
             reward_clip: normalised rewards are clipped to [-reward_clip, reward_clip].
-            values_from_rollout: True (default): the env runners' module also
-                computes V(s_t) while sampling and GAE uses those values (plus
-                one bootstrap value per chunk), with no value pass over the
-                train batch on the learner; False: RLlib's way, a value pass
-                (in cache-sized chunks). Same advantages either way. True needs
-                an RLModule that reads model_config["values_from_rollout"], as
-                the project's does.
+            values_from_rollout: True (default): GAE on the values the env
+                runners' module computed while sampling, no value pass on the
+                learner; False: RLlib's value pass. Same advantages either way.
+                True needs an RLModule that reads
+                model_config["values_from_rollout"], as the project's does.
         """
         super().training(**kwargs)
         if value_clipping is not NotProvided:

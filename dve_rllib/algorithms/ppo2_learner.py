@@ -36,17 +36,10 @@ from dve_rllib.ppo_losses import clipped_surrogate, normalize_advantages, value_
 class PPO2TorchLearner(PPOTorchLearner):
     """PPO torch learner with ppo2's loss details (the options of :class:`PPO2Config`).
 
-    The PPO loss is RLlib's, term by term, with two options of the config:
-    ``value_clipping`` ("ppo2", "rllib", "none") and
-    ``advantage_normalization`` ("minibatch", "batch"); with "rllib" and
-    "batch" it equals RLlib's ``PPOTorchLearner`` loss exactly (tested). The
-    connector pipeline keeps V_old for ppo2's value clipping
-    (:class:`GAEFromRolloutValues`, on the env runners' values, or with
-    ``values_from_rollout=False`` :class:`GAEWithValuePredictions`, a value
-    pass, in place of RLlib's GAE piece) and, with
-    ``reward_normalization``, trains on the env runners' normalised rewards
-    (:class:`UseNormalizedRewards`). Adam's epsilon is ``adam_epsilon``; each
-    epoch takes ppo2's number of minibatches (``minibatches.py``).
+    With ``value_clipping="rllib"`` and ``advantage_normalization="batch"`` the
+    loss is RLlib's ``PPOTorchLearner`` loss exactly (tested). The learner
+    pipeline's GAE piece keeps V_old for ppo2's value clipping; with
+    ``reward_normalization`` it trains on the env runners' normalised rewards.
     """
 
     @override(PPOTorchLearner)
@@ -77,9 +70,7 @@ class PPO2TorchLearner(PPOTorchLearner):
         shuffle_batch_per_epoch: bool = False,
         **kwargs,
     ):
-        """RLlib's batch preparation, then ppo2's minibatches (``minibatches.py``):
-        train_batch / minibatch_size disjoint minibatches per epoch, where RLlib's
-        cyclic iterator counts the phantom bootstrap steps and takes one more."""
+        """RLlib's batch preparation, then ppo2's minibatches (``minibatches.py``)."""
         iterator = super()._create_iterator_if_necessary(
             training_data=training_data,
             num_epochs=num_epochs,
