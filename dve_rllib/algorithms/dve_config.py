@@ -19,6 +19,7 @@ from dve_rllib.algorithms.cc_schedule import CCSchedule, PlateauRule
 from dve_rllib.algorithms.config_checks import check_owned_model_keys, is_finite_number
 from dve_rllib.algorithms.efficiency_metrics import NavigationEfficiencyMetrics
 from dve_rllib.algorithms.env_runner_watchdog import EnvRunnerWatchdog
+from dve_rllib.connectors.observation_padding import PutBackObservations, SetAsideObservations
 from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, SCHEDULES, VALUE_HEADS, is_int
 
 #: The callbacks of every DVE algorithm, run before the user's (``config.callbacks(...)``).
@@ -173,16 +174,7 @@ class DVEConfigMixin:
         )
 
     def build_learner_connector(self, input_observation_space, input_action_space, device=None):
-        """RLlib's learner pipeline, its observations zero-padded without copying the padding.
-
-        See :mod:`dve_rllib.connectors.observation_padding` (measured there:
-        most of a navigation batch's rows is padding).
-        """
-        from dve_rllib.connectors.observation_padding import (
-            PutBackObservations,
-            SetAsideObservations,
-        )
-
+        """RLlib's learner pipeline, its observations zero-padded without copying the padding."""
         pipeline = super().build_learner_connector(
             input_observation_space, input_action_space, device
         )

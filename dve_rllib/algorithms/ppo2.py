@@ -20,6 +20,8 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
 
 from dve_rllib.algorithms.config_checks import check_owned_model_keys, is_finite_number
+from dve_rllib.algorithms.ppo2_learner import PPO2TorchLearner
+from dve_rllib.connectors import NormalizeRewards
 from dve_rllib.options import ADVANTAGE_NORMALIZATION, PPO2_DEFAULTS, VALUE_CLIPPING
 
 
@@ -118,8 +120,6 @@ class PPO2Config(PPOConfig):
     def build_env_to_module_connector(self, env=None, spaces=None, device=None):
         pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
         if self.reward_normalization:
-            from dve_rllib.connectors import NormalizeRewards
-
             # First in the pipeline: RLlib's ConnectorPipelineV2.merge_states pairs
             # the i-th stateful piece's states with the i-th piece of the pipeline,
             # which is only right when the stateful pieces come first.
@@ -128,8 +128,6 @@ class PPO2Config(PPOConfig):
 
     @override(PPOConfig)
     def get_default_learner_class(self):
-        from dve_rllib.algorithms.ppo2_learner import PPO2TorchLearner
-
         return PPO2TorchLearner
 
     @override(PPOConfig)
