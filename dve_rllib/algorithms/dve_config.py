@@ -3,7 +3,7 @@
 Goes in front of an RLlib ``AlgorithmConfig`` (``DVEPPOConfig``,
 ``DVEIMPALAConfig``): the ``dve_`` fields, ``.dve(...)`` and its checks, the
 project's RLModule, the schedule the algorithm owns, and the DVE callbacks
-(:data:`DVE_CALLBACKS`) in front of the user's.
+(:class:`DVECallbacks`) in front of the user's.
 """
 
 from __future__ import annotations
@@ -22,14 +22,18 @@ from dve_rllib.algorithms.env_runner_watchdog import EnvRunnerWatchdog
 from dve_rllib.connectors.observation_padding import PutBackObservations, SetAsideObservations
 from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, SCHEDULES, VALUE_HEADS, is_int
 
-#: The callbacks of every DVE algorithm, run before the user's (``config.callbacks(...)``).
-DVE_CALLBACKS = (EnvRunnerWatchdog, NavigationEfficiencyMetrics)
+
+class DVECallbacks(EnvRunnerWatchdog, NavigationEfficiencyMetrics):
+    """The callbacks of every DVE algorithm, run before the user's (``config.callbacks(...)``)."""
 
 
-def with_dve_callbacks(callbacks_class) -> list:
-    """DVE_CALLBACKS, then the user's callback classes (RLlib's empty default dropped)."""
-    given = [c for c in force_list(callbacks_class) if c is not RLlibCallback]
-    return [*DVE_CALLBACKS, *(c for c in given if c not in DVE_CALLBACKS)]
+def with_dve_callbacks(callbacks_class):
+    """DVECallbacks, then the user's callback classes (RLlib's empty default dropped).
+
+    A single class where the user has none, as RLlib's own default is.
+    """
+    given = [c for c in force_list(callbacks_class) if c not in (RLlibCallback, DVECallbacks)]
+    return [DVECallbacks, *given] if given else DVECallbacks
 
 
 class DVEConfigMixin:
@@ -113,7 +117,7 @@ class DVEConfigMixin:
         return self
 
     def callbacks(self, callbacks_class=NotProvided, **kwargs):
-        """RLlib's ``callbacks()``; a ``callbacks_class`` runs after :data:`DVE_CALLBACKS`."""
+        """RLlib's ``callbacks()``; a ``callbacks_class`` runs after :class:`DVECallbacks`."""
         super().callbacks(callbacks_class=callbacks_class, **kwargs)
         if callbacks_class is not NotProvided:
             self.callbacks_class = with_dve_callbacks(self.callbacks_class)

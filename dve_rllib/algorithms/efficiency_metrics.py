@@ -22,6 +22,7 @@ class NavigationEfficiencyMetrics(RLlibCallback):
     """Adds ``dve/{train,evaluation}_navigation_efficiency_x1e-2`` to each training result."""
 
     def on_train_result(self, *, algorithm, result: dict, **kwargs) -> None:
+        super().on_train_result(algorithm=algorithm, result=result, **kwargs)
         result.setdefault(RESULTS_KEY, {}).update(navigation_efficiencies(result))
 
 

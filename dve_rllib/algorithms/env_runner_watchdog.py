@@ -43,9 +43,11 @@ class EnvRunnerWatchdog(RLlibCallback):
         self._restarts = 0
 
     def on_algorithm_init(self, *, algorithm, **kwargs) -> None:
+        super().on_algorithm_init(algorithm=algorithm, **kwargs)
         self._seen_at = time.monotonic()
 
     def on_train_result(self, *, algorithm, result: dict, **kwargs) -> None:
+        super().on_train_result(algorithm=algorithm, result=result, **kwargs)
         # An asynchronous algorithm (IMPALA) may report an iteration in which no
         # sample arrived: RLlib reports NaN steps then.
         env_steps = result.get(ENV_RUNNER_RESULTS, {}).get(NUM_ENV_STEPS_SAMPLED, 0)

@@ -9,7 +9,7 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from dve_rllib import DVEIMPALAConfig, DVEPPOConfig
 from dve_rllib.algorithms import env_runner_watchdog
-from dve_rllib.algorithms.dve_config import DVE_CALLBACKS
+from dve_rllib.algorithms.dve_config import DVECallbacks
 from dve_rllib.algorithms.efficiency_metrics import NavigationEfficiencyMetrics
 from dve_rllib.algorithms.env_runner_watchdog import EnvRunnerWatchdog, NoEnvRunnerError
 
@@ -20,13 +20,15 @@ class UserCallback(RLlibCallback):
 
 @pytest.mark.parametrize("config_class", [DVEPPOConfig, DVEIMPALAConfig])
 def test_the_dve_callbacks_run_before_the_users(config_class):
-    assert config_class().callbacks_class == list(DVE_CALLBACKS)
+    assert config_class().callbacks_class is DVECallbacks
+    assert issubclass(DVECallbacks, EnvRunnerWatchdog)
+    assert issubclass(DVECallbacks, NavigationEfficiencyMetrics)
     config = config_class().callbacks(UserCallback)
-    assert config.callbacks_class == [*DVE_CALLBACKS, UserCallback]
+    assert config.callbacks_class == [DVECallbacks, UserCallback]
     # Through a config dict (YAML, Tune), and twice: each class once.
     again = config_class().update_from_dict(config.to_dict()).callbacks([UserCallback])
-    assert again.callbacks_class == [*DVE_CALLBACKS, UserCallback]
-    assert config_class().callbacks(None).callbacks_class == list(DVE_CALLBACKS)
+    assert again.callbacks_class == [DVECallbacks, UserCallback]
+    assert config_class().callbacks(None).callbacks_class is DVECallbacks
 
 
 class Group:
@@ -95,6 +97,16 @@ def test_the_watchdog_restarts_its_clock_on_samples_and_on_slow_healthy_runners(
     local = EnvRunnerWatchdog()
     for _ in range(10):
         _iterate(local, _algorithm(Group(remote=0, healthy=0)), 0)
+
+
+def test_the_dve_callbacks_run_both_and_the_efficiency_first(monkeypatch):
+    monkeypatch.setattr(env_runner_watchdog, "NO_ENV_RUNNER_LIMIT_S", 0.0)
+    monkeypatch.setattr(env_runner_watchdog, "NO_ENV_RUNNER_MIN_ITERATIONS", 1)
+    monkeypatch.setattr(env_runner_watchdog, "env_creation_error", lambda env, config: "E: x")
+    result = {"env_runners": {"episode_return_mean": 1.0, "episode_len_mean": 4.0}}
+    with pytest.raises(NoEnvRunnerError):
+        DVECallbacks().on_train_result(algorithm=_algorithm(Group()), result=result)
+    assert result["dve"] == {"train_navigation_efficiency_x1e-2": 25.0}
 
 
 def test_navigation_efficiency_is_added_under_dve():
