@@ -1,4 +1,4 @@
-"""DVEConfigMixin: the DVE options of any algorithm config: the critic, L_CC's weights, its schedule.
+"""DVEConfigMixin: the DVE options of any algorithm config (critic, L_CC's weights, schedule).
 
 Goes in front of an RLlib ``AlgorithmConfig`` (``DVEPPOConfig``,
 ``DVEIMPALAConfig``): the ``dve_`` fields, ``.dve(...)`` and its checks, the
@@ -37,7 +37,7 @@ def with_dve_callbacks(callbacks_class):
 
 
 class DVEConfigMixin:
-    """The ``dve_`` fields, ``.dve(...)``, their validation, the default RLModule and learner pipeline."""
+    """The ``dve_`` fields, ``.dve(...)``, their checks, the default RLModule and learner pipeline."""
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
