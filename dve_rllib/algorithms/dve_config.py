@@ -37,7 +37,7 @@ def with_dve_callbacks(callbacks_class):
 
 
 class DVEConfigMixin:
-    """The ``dve_`` fields, ``.dve(...)``, their checks, the default RLModule and learner pipeline."""
+    """The ``dve_`` fields, ``.dve(...)``, their checks, the RLModule and the learner pipeline."""
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
