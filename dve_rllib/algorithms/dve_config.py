@@ -1,11 +1,9 @@
-"""The DVE options of any algorithm config: the critic, L_CC's weights and its schedule.
+"""DVEConfigMixin: the DVE options of any algorithm config (critic, L_CC's weights, schedule).
 
-:class:`DVEConfigMixin` goes in front of an RLlib ``AlgorithmConfig``
-subclass (``DVEPPOConfig(DVEConfigMixin, PPO2Config)``,
-``DVEIMPALAConfig(DVEConfigMixin, IMPALAConfig)``): it adds the ``dve_``
-fields, their ``.dve(...)`` setter and checks, the project's RLModule as the
-default module, and the schedule object that the algorithm owns. Everything
-else stays RLlib's own configuration.
+Goes in front of an RLlib ``AlgorithmConfig`` (``DVEPPOConfig``,
+``DVEIMPALAConfig``): the ``dve_`` fields, ``.dve(...)`` and its checks, the
+project's RLModule, the schedule the algorithm owns, and the DVE callbacks
+(:class:`DVECallbacks`) in front of the user's.
 """
 
 from __future__ import annotations
@@ -13,29 +11,37 @@ from __future__ import annotations
 from typing import Any
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
+from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils import force_list
 
 from dve_rllib.algorithms.cc_schedule import CCSchedule, PlateauRule
-from dve_rllib.algorithms.config_checks import (
-    check_owned_model_keys,
-    is_finite_number,
-    renamed_arguments,
-)
-from dve_rllib.options import (
-    DVE_DEFAULTS,
-    MU_INPUTS,
-    OLD_DVE_ARGUMENTS,
-    SCHEDULES,
-    VALUE_HEADS,
-    is_int,
-)
+from dve_rllib.algorithms.config_checks import check_owned_model_keys, is_finite_number
+from dve_rllib.algorithms.efficiency_metrics import NavigationEfficiencyMetrics
+from dve_rllib.algorithms.env_runner_watchdog import EnvRunnerWatchdog
+from dve_rllib.connectors.observation_padding import PutBackObservations, SetAsideObservations
+from dve_rllib.options import DVE_DEFAULTS, MU_INPUTS, SCHEDULES, VALUE_HEADS, is_int
+
+
+class DVECallbacks(EnvRunnerWatchdog, NavigationEfficiencyMetrics):
+    """The callbacks of every DVE algorithm, run before the user's (``config.callbacks(...)``)."""
+
+
+def with_dve_callbacks(callbacks_class):
+    """DVECallbacks, then the user's callback classes (RLlib's empty default dropped).
+
+    A single class where the user has none, as RLlib's own default is.
+    """
+    given = [c for c in force_list(callbacks_class) if c not in (RLlibCallback, DVECallbacks)]
+    return [DVECallbacks, *given] if given else DVECallbacks
 
 
 class DVEConfigMixin:
-    """The ``dve_`` fields, ``.dve(...)``, their validation, the default RLModule and learner pipeline."""
+    """The ``dve_`` fields, ``.dve(...)``, their checks, the RLModule and the learner pipeline."""
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
+        self.callbacks_class = with_dve_callbacks(self.callbacks_class)
         self.dve_value_head = DVE_DEFAULTS["dve_value_head"]
         self.dve_num_heads = DVE_DEFAULTS["dve_num_heads"]
         self.dve_mu_input = DVE_DEFAULTS["dve_mu_input"]
@@ -62,7 +68,6 @@ class DVEConfigMixin:
         dve_plateau_min_growth: float | None = NotProvided,
         dve_plateau_patience: int | None = NotProvided,
         dve_plateau_min_env_steps: int | None = NotProvided,
-        **deprecated_arguments,
     ):
         """Sets the DVE options (defaults in :data:`dve_rllib.options.DVE_DEFAULTS`).
 
@@ -86,12 +91,7 @@ class DVEConfigMixin:
                 switch L_CC on.
             dve_plateau_min_env_steps: for "plateau": the earliest env step of
                 the switch.
-            **deprecated_arguments: the names before 0.1.0 (``num_heads``,
-                ``k1``, ``cc_schedule``, ...: the same without ``dve_``), with a
-                DeprecationWarning.
         """
-        if deprecated_arguments:
-            self.dve(**renamed_arguments(deprecated_arguments, OLD_DVE_ARGUMENTS, ".dve"))
         if dve_value_head is not NotProvided:
             self.dve_value_head = dve_value_head
         if dve_num_heads is not NotProvided:
@@ -114,6 +114,13 @@ class DVEConfigMixin:
             self.dve_plateau_patience = dve_plateau_patience
         if dve_plateau_min_env_steps is not NotProvided:
             self.dve_plateau_min_env_steps = dve_plateau_min_env_steps
+        return self
+
+    def callbacks(self, callbacks_class=NotProvided, **kwargs):
+        """RLlib's ``callbacks()``; a ``callbacks_class`` runs after :class:`DVECallbacks`."""
+        super().callbacks(callbacks_class=callbacks_class, **kwargs)
+        if callbacks_class is not NotProvided:
+            self.callbacks_class = with_dve_callbacks(self.callbacks_class)
         return self
 
     def validate(self) -> None:
@@ -171,16 +178,7 @@ class DVEConfigMixin:
         )
 
     def build_learner_connector(self, input_observation_space, input_action_space, device=None):
-        """RLlib's learner pipeline, its observations zero-padded without copying the padding.
-
-        See :mod:`dve_rllib.connectors.observation_padding` (measured there:
-        most of a navigation batch's rows is padding).
-        """
-        from dve_rllib.connectors.observation_padding import (
-            PutBackObservations,
-            SetAsideObservations,
-        )
-
+        """RLlib's learner pipeline, its observations zero-padded without copying the padding."""
         pipeline = super().build_learner_connector(
             input_observation_space, input_action_space, device
         )

@@ -22,7 +22,9 @@ from ray.rllib.utils.annotations import override
 
 from dve_rllib.algorithms.dve_algorithm import DVEAlgorithmMixin
 from dve_rllib.algorithms.dve_config import DVEConfigMixin
+from dve_rllib.algorithms.dve_learners import DVEPPOTorchLearner
 from dve_rllib.algorithms.ppo2 import PPO2Config
+from dve_rllib.checkpoint.signing import SignedCheckpointMixin
 
 
 class DVEPPOConfig(DVEConfigMixin, PPO2Config):
@@ -43,17 +45,11 @@ class DVEPPOConfig(DVEConfigMixin, PPO2Config):
 
     @override(PPO2Config)
     def get_default_learner_class(self):
-        from dve_rllib.algorithms.dve_learners import DVEPPOTorchLearner
-
         return DVEPPOTorchLearner
 
 
-class DVEPPO(DVEAlgorithmMixin, PPO):
-    """PPO whose learners add L_CC, switched on by the configured schedule.
-
-    The schedule, its checkpointed state and the ``dve`` results come from
-    :class:`DVEAlgorithmMixin`, shared with :class:`DVEIMPALA`.
-    """
+class DVEPPO(SignedCheckpointMixin, DVEAlgorithmMixin, PPO):
+    """PPO whose learners add L_CC, switched on by the configured schedule; signed saves."""
 
     @classmethod
     @override(PPO)

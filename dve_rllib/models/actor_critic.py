@@ -25,13 +25,7 @@ from torch import nn
 
 from dve_rllib.models.columns import DVEColumns
 from dve_rllib.models.value_heads import DVEValueHead
-from dve_rllib.options import (
-    MODULE_DEFAULTS,
-    MU_INPUTS,
-    OLD_MODEL_CONFIG_KEYS,
-    VALUE_HEADS,
-    resolve_options,
-)
+from dve_rllib.options import MODULE_DEFAULTS, MU_INPUTS, VALUE_HEADS, resolve_options
 
 #: The model_config keys every module reads, with their defaults (the paper's).
 SHARED_MODEL_CONFIG: dict[str, Any] = {
@@ -67,8 +61,8 @@ def resolve_model_config(
     """
     if dataclasses.is_dataclass(model_config):
         model_config = dataclasses.asdict(model_config)
-    # RLlib's DefaultModelConfig keys are kept; a key's new name wins over its old one.
-    cfg = resolve_options(model_config, defaults, unknown="keep", renamed=OLD_MODEL_CONFIG_KEYS)
+    # RLlib's DefaultModelConfig keys are kept.
+    cfg = resolve_options(model_config, defaults, unknown="keep")
     for key, allowed in {**_SHARED_CHOICES, **(choices or {})}.items():
         if cfg[key] not in allowed:
             raise ValueError(f"model_config[{key!r}] = {cfg[key]!r}; allowed: {list(allowed)}")
