@@ -127,7 +127,9 @@ def test_dve_keys_in_model_config_are_refused():
 
 
 def test_valid_config_passes_validation():
-    DVEPPOConfig().environment("CartPole-v1").dve(dve_num_heads=1, dve_cc_schedule="off").validate()
+    config = DVEPPOConfig().environment("CartPole-v1").dve(dve_num_heads=1, dve_cc_schedule="off")
+    config.validate()
+    assert config.model_config["dve_num_heads"] == 1  # the option reaches the module's config
 
 
 def test_ppo2_options_default_to_ppo2_and_reward_normalisation_off():

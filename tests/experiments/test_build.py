@@ -137,6 +137,7 @@ def test_the_dve_names_offered_as_suggestions_are_registered() -> None:
 
 def test_version_less_gymnasium_id_is_accepted() -> None:
     build.check_env("CartPole", "w")
+    assert error_of(build.check_env, "CartPol", "w").startswith("w: unknown environment")
 
 
 def test_ppo_scheduler_is_created() -> None:
@@ -146,3 +147,4 @@ def test_ppo_scheduler_is_created() -> None:
         parse(minimal(scheduler={"type": "asha", "grace_period": 2, "max_t": 10}))
     )
     assert isinstance(prepared.scheduler, AsyncHyperBandScheduler)
+    assert prepared.scheduler._max_t == 10 and prepared.scheduler._brackets[0]._rungs[-1][0] == 2

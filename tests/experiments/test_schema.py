@@ -59,6 +59,7 @@ def test_check_config_keys_accepts_valid_config() -> None:
         SCHEMA,
         "w",
     )
+    assert "unknown config key 'lrr'" in error_of(schema.check_config_keys, {"lrr": 1}, SCHEMA, "w")
 
 
 @pytest.mark.parametrize(
@@ -91,6 +92,7 @@ def test_numbers_accept_schedules_and_auto() -> None:
     schema.check_config_keys(
         {"lr": [[0, 1e-3], [1000, 1e-4]], "num_env_runners": "auto"}, SCHEMA, "w"
     )
+    assert "must be a number" in error_of(schema.check_config_keys, {"lr": "fast"}, SCHEMA, "w")
 
 
 def test_floats_where_floats() -> None:
