@@ -12,9 +12,9 @@ Tune hears of it (so Tune's state cannot record it yet). Each hold first
 creates ``<file>.held`` (holding a checkpoint, its path), which a test
 waits for: the kill then lands exactly there.
 
-Run as ``python -m tests.integration.held_rllib ARGS`` (the ``rllib`` ARGS).
-The class is made in :func:`main`, so Ray pickles it by value into the
-trial's process, with the file's path in it.
+Run as ``python -m tests.integration.held_rllib ARGS`` (the ``rllib`` ARGS);
+:func:`register` names HeldDVEPPO in a test's own process too, for the
+``rllib`` commands that it runs in process (those refused before Ray trains).
 """
 
 from __future__ import annotations
@@ -22,21 +22,25 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 HOLD_LIMIT_S = 300.0
 
 
-def main() -> int:
+def register(environ: Mapping[str, str]) -> None:
+    """Registers the project's names and HeldDVEPPO, its hold files and iteration read from `environ`.
+
+    The class is made here, so Ray pickles it by value into the trial's process.
+    """
     from ray.tune.registry import register_trainable
 
     import dve_rllib
     from dve_rllib.algorithms import DVEPPO
-    from dve_rllib.cli.main import main as rllib
 
-    hold_file = Path(os.environ["DVE_TEST_HOLD_FILE"])
-    hold_at = int(os.environ["DVE_TEST_HOLD_AT"])
-    save_file = os.environ.get("DVE_TEST_HOLD_SAVE_FILE")
+    hold_file = Path(environ["DVE_TEST_HOLD_FILE"])
+    hold_at = int(environ["DVE_TEST_HOLD_AT"])
+    save_file = environ.get("DVE_TEST_HOLD_SAVE_FILE")
     hold_save_file = Path(save_file) if save_file else None
 
     def hold(file: Path, what: str) -> None:
@@ -65,6 +69,12 @@ def main() -> int:
 
     dve_rllib.register()
     register_trainable("HeldDVEPPO", HeldDVEPPO)
+
+
+def main() -> int:
+    from dve_rllib.cli.main import main as rllib
+
+    register(os.environ)
     return rllib(sys.argv[1:])
 
 
