@@ -456,21 +456,27 @@ NAVIGATION_TABLE_SEEDS = (0, 1, 2)
 #: The navigation table's methods (NAVIGATION_VARIANTS kinds), in the paper's row order.
 NAVIGATION_TABLE_METHODS = ("a3c", "dve_a3c", "savn", "dynamic_savn")
 
-#: The two overrides that shrink table1.yaml to minutes on 2 CPUs (all 96
-#: trials, one short iteration each with one evaluation episode on unseen
-#: levels): `rllib train file tuned_examples/table1.yaml --stop STOP --config CONFIG`
-#: with these as JSON. Also the seeds: one per cell.
+#: The two overrides that shrink table1.yaml to minutes on 2 CPUs (every
+#: cell, one seed: 24 trials, one short iteration each of one env and a small
+#: CNN-LSTM, with one evaluation episode on unseen levels):
+#: `rllib train file tuned_examples/table1.yaml --stop STOP --config CONFIG`
+#: with these as JSON.
 TABLE1_TINY_STOP = {"training_iteration": 1}
 TABLE1_TINY_CONFIG = {
     "seed": {"grid_search": [0]},
     "num_learners": 0,
     "num_env_runners": 0,
-    "num_envs_per_env_runner": 2,
+    "num_envs_per_env_runner": 1,
     "rollout_fragment_length": 32,
-    "train_batch_size_per_learner": 64,
-    "minibatch_size": 64,
+    "train_batch_size_per_learner": 32,
+    "minibatch_size": 32,
     "num_epochs": 1,
-    "model_config": {"lstm_cell_size": 16, "max_seq_len": 16},
+    "model_config": {
+        "cnn_channels": [4, 8, 8],
+        "cnn_out_dim": 32,
+        "lstm_cell_size": 16,
+        "max_seq_len": 16,
+    },
     "env_config": {"distribution_mode": "easy"},
     "evaluation_interval": 1,
     "evaluation_duration": 1,
@@ -481,8 +487,9 @@ TABLE1_TINY_CONFIG = {
 #: navigation_table.yaml in minutes on 2 CPUs: 32x32 MiniWorld kitchens exported in
 #: SAVN's offline format (NAVIGATION_TABLE_TINY_EXPORT, frames only) read through
 #: savn_offline, two training and two val scenes, one target, a small CNN-LSTM,
-#: one seed, 2 iterations; `rllib analyze navigation-select` then needs the
-#: kitchens of the test split too (it drops the training scenes for test).
+#: one seed, one iteration of at least 1 s (IMPALA's default is 10 s); `rllib
+#: analyze navigation-select` then needs the kitchens of the test split too (it
+#: drops the training scenes for test).
 NAVIGATION_TABLE_TINY_DATA = "data/miniworld_offline"
 NAVIGATION_TABLE_TINY_EXPORT = (
     "miniworld_kitchen_1",
@@ -491,7 +498,7 @@ NAVIGATION_TABLE_TINY_EXPORT = (
     "miniworld_kitchen_23",
     "split:test:kitchen",
 )
-NAVIGATION_TABLE_TINY_STOP = {"training_iteration": 2}
+NAVIGATION_TABLE_TINY_STOP = {"training_iteration": 1}
 _TINY_NAV_ENV = {
     "data_dir": NAVIGATION_TABLE_TINY_DATA,
     "images_file_name": "images.hdf5",
@@ -505,6 +512,7 @@ NAVIGATION_TABLE_TINY_CONFIG = {
     "num_envs_per_env_runner": 2,
     "rollout_fragment_length": 16,
     "train_batch_size_per_learner": 32,
+    "min_time_s_per_iteration": 1,
     "model_config": {
         "cnn_channels": [8, 16],
         "lstm_cell_size": 32,
@@ -560,7 +568,7 @@ TABLE1_HEADER = """\
 # One trial needs 10 CPUs (4 learners, 4 env runners, 1 evaluation runner,
 # itself); on a Ray cluster (cluster/) add --ray-address and the same file runs
 # unchanged, as many trials at once as the cluster holds. On 2 CPUs, in
-# minutes (1 iteration of 64 env steps per trial, one seed, easy levels):
+# minutes (1 iteration of 32 env steps per trial, one seed, easy levels):
 #     rllib train file tuned_examples/{file} --storage-path results/table1 \\
 #       --stop '{stop}' \\
 #       --config '{config}'
@@ -589,7 +597,7 @@ NAVIGATION_TABLE_HEADER = """\
 #     rllib analyze navigation-select results/navtable/navtable-* --out navtable
 # One trial needs 14 CPUs; on a Ray cluster (cluster/) add --ray-address and
 # the same file runs unchanged. On 2 CPUs, in minutes, on exported MiniWorld
-# kitchens (1 seed, 2 iterations, a small model; docs/results.md):
+# kitchens (1 seed, 1 iteration, a small model; docs/results.md):
 #     rllib navigation export-miniworld --out {data} --no-features \\
 #       --frame-width 32 --frame-height 32 --scenes {export}
 #     rllib train file tuned_examples/{file} --storage-path results/navtable \\

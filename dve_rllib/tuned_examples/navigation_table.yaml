@@ -7,12 +7,12 @@
 #     rllib analyze navigation-select results/navtable/navtable-* --out navtable
 # One trial needs 14 CPUs; on a Ray cluster (cluster/) add --ray-address and
 # the same file runs unchanged. On 2 CPUs, in minutes, on exported MiniWorld
-# kitchens (1 seed, 2 iterations, a small model; docs/results.md):
+# kitchens (1 seed, 1 iteration, a small model; docs/results.md):
 #     rllib navigation export-miniworld --out data/miniworld_offline --no-features \
 #       --frame-width 32 --frame-height 32 --scenes miniworld_kitchen_1 miniworld_kitchen_2 miniworld_kitchen_21 miniworld_kitchen_23 split:test:kitchen
 #     rllib train file tuned_examples/navigation_table.yaml --storage-path results/navtable \
-#       --stop '{"training_iteration": 2}' \
-#       --config '{"seed": {"grid_search": [0]}, "env_config": {"data_dir": "data/miniworld_offline", "images_file_name": "images.hdf5", "room_types": ["kitchen"], "targets": ["Fridge"], "scenes": ["FloorPlan1_physics", "FloorPlan2_physics"]}, "num_env_runners": 1, "num_envs_per_env_runner": 2, "rollout_fragment_length": 16, "train_batch_size_per_learner": 32, "model_config": {"cnn_channels": [8, 16], "lstm_cell_size": 32, "max_seq_len": 31, "nav_dropout": 0.0}, "evaluation_interval": 1, "evaluation_duration": 2, "evaluation_num_env_runners": 0, "evaluation_config": {"env_config": {"data_dir": "data/miniworld_offline", "images_file_name": "images.hdf5", "room_types": ["kitchen"], "targets": ["Fridge"], "scenes": ["FloorPlan21_physics", "FloorPlan23_physics"]}}}'
+#       --stop '{"training_iteration": 1}' \
+#       --config '{"seed": {"grid_search": [0]}, "env_config": {"data_dir": "data/miniworld_offline", "images_file_name": "images.hdf5", "room_types": ["kitchen"], "targets": ["Fridge"], "scenes": ["FloorPlan1_physics", "FloorPlan2_physics"]}, "num_env_runners": 1, "num_envs_per_env_runner": 2, "rollout_fragment_length": 16, "train_batch_size_per_learner": 32, "min_time_s_per_iteration": 1, "model_config": {"cnn_channels": [8, 16], "lstm_cell_size": 32, "max_seq_len": 31, "nav_dropout": 0.0}, "evaluation_interval": 1, "evaluation_duration": 2, "evaluation_num_env_runners": 0, "evaluation_config": {"env_config": {"data_dir": "data/miniworld_offline", "images_file_name": "images.hdf5", "room_types": ["kitchen"], "targets": ["Fridge"], "scenes": ["FloorPlan21_physics", "FloorPlan23_physics"]}}}'
 #     rllib analyze navigation-select results/navtable/navtable-* --episodes 4 --out navtable
 navtable-a3c:
   env: navigation

@@ -5,7 +5,8 @@ game x variant (one seed) for one iteration, and ``rllib results`` renders
 Table 1 and the curves from its storage path; ``tuned_examples/
 navigation_table.yaml`` on exported MiniWorld kitchens trains every method,
 and ``rllib analyze navigation-select`` renders the paper's navigation rows.
-Real ProcGen, MiniWorld, Ray Tune and RLlib throughout.
+Real ProcGen, MiniWorld, Ray Tune and RLlib throughout; the commands that
+start no Ray (results, navigation-select) run in this process.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import pytest
 from dve_rllib.navigation.evaluate import PAPER_TABLE, pooled_name
 from dve_rllib.tuned_examples import generate
 from dve_rllib.variants import PAPER_GAMES, VARIANT_LABELS, VARIANT_SLUGS
+from tests.cli.in_process import rllib as rllib_in_process
 
 pytestmark = pytest.mark.slow
 
@@ -38,7 +40,7 @@ def rllib(*args: str, cluster=None, timeout: int = 900) -> subprocess.CompletedP
     )
 
 
-def test_table1_at_the_tiny_scale_renders_every_game_and_variant(ray_cluster, tmp_path):
+def test_table1_at_the_tiny_scale_renders_every_game_and_variant(ray_cluster, tmp_path, capsys):
     storage, out = tmp_path / "table1", tmp_path / "out"
     done = rllib(
         "train",
@@ -56,8 +58,8 @@ def test_table1_at_the_tiny_scale_renders_every_game_and_variant(ray_cluster, tm
     experiments = sorted(p.name for p in storage.iterdir() if p.is_dir() and p.name[0] != ".")
     assert experiments == sorted(generate.table1_experiments())
 
-    shown = rllib("results", str(storage), "--out", str(out))
-    assert shown.returncode == 0, shown.stderr[-3000:]
+    status, _, err = rllib_in_process(capsys, "results", str(storage), "--out", str(out))
+    assert status == 0, err[-3000:]
     with (out / "table1.csv").open() as stream:
         rows = list(csv.DictReader(stream))
     # Rows: the 8 games in the paper's order; one run (seed 0) in every cell.
@@ -117,7 +119,7 @@ def exported_kitchens(tmp_path_factory):
 
 
 def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
-    ray_cluster, exported_kitchens, tmp_path
+    ray_cluster, exported_kitchens, tmp_path, capsys
 ):
     # The documented override, with the export where this test wrote it.
     config = json.loads(
@@ -144,7 +146,8 @@ def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
         names
     )
 
-    selected = rllib(
+    status, _, err = rllib_in_process(
+        capsys,
         "analyze",
         "navigation-select",
         *(str(storage / name) for name in names),
@@ -155,7 +158,7 @@ def test_the_navigation_table_at_the_tiny_scale_renders_the_papers_rows(
         "--out",
         str(out),
     )
-    assert selected.returncode == 0, selected.stderr[-3000:]
+    assert status == 0, err[-3000:]
     report = json.loads((out / "navigation_select.json").read_text())
     # Each run is named after the paper's row its algorithm and critic make.
     assert [pooled_name(t) for t in report["trials"]] == list(PAPER_TABLE)
