@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.cli.in_process import rllib as rllib_in_process
 from tests.integration.small import (
     SMALL_NAVIGATION_FRAMES_MODEL,
     check_dve_metrics,
@@ -18,10 +19,10 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 # Shrinks a paper-sized tuned example to seconds on 2 CPUs: local learner,
-# one env runner with 2 envs, 128-step batches, no separate eval runner.
+# sampling in the trial's process (2 envs), 128-step batches, no separate eval runner.
 TINY = {
     "num_learners": 0,
-    "num_env_runners": 1,
+    "num_env_runners": 0,
     "num_envs_per_env_runner": 2,
     "rollout_fragment_length": 64,
     "train_batch_size_per_learner": 128,
@@ -179,8 +180,7 @@ def test_two_trial_tune_search_over_k1_reports_the_best_trial(ray_cluster, tmp_p
             },
             "stop": {"training_iteration": 1},
             "config": {
-                **TINY,
-                "num_env_runners": 0,  # sample in the trial's process: two trials fit 2 CPUs
+                **TINY,  # samples in the trial's process: two trials fit 2 CPUs
                 "env_config": {
                     "env_name": "coinrun",
                     "distribution_mode": "easy",
@@ -209,11 +209,16 @@ def test_two_trial_tune_search_over_k1_reports_the_best_trial(ray_cluster, tmp_p
     assert f"dve_k1 = {best_k1}" in done.stdout
 
 
-def test_bad_env_config_is_refused_by_the_driver_before_ray_starts(ray_cluster, tmp_path):
+def test_bad_env_config_is_refused_by_the_driver_before_ray_starts(
+    ray_cluster, tmp_path, capsys, monkeypatch
+):
     # The env's own check (ProcGen's game list) runs in the driver: one line, exit 2,
-    # nothing written, instead of a failed trial behind remote tracebacks.
+    # nothing written, instead of a failed trial behind remote tracebacks. Refused
+    # before Ray starts, so in this process.
     storage = tmp_path / "results"
-    done = rllib(
+    monkeypatch.chdir(REPO)
+    status, _, err = rllib_in_process(
+        capsys,
         "train",
         "file",
         "tuned_examples/plunder_dve.yaml",
@@ -223,11 +228,11 @@ def test_bad_env_config_is_refused_by_the_driver_before_ray_starts(ray_cluster, 
         json.dumps({**TINY, "env_config": {"env_name": "plundr"}}),
         "--storage-path",
         str(storage),
-        cluster=ray_cluster,
-        timeout=60,
+        "--ray-address",
+        ray_cluster.address,
     )
-    assert done.returncode == 2, done.stderr
-    [line] = done.stderr.strip().splitlines()
+    assert status == 2, err
+    [line] = err.strip().splitlines()
     assert line.startswith("rllib: error: tuned_examples/plunder_dve.yaml: ")
     assert "env_name 'plundr' is not allowed" in line and "did you mean 'plunder'?" in line
     assert not storage.exists()

@@ -127,7 +127,9 @@ def test_sparse_dve_logs_its_metrics_and_the_switch_survives_restore(ray_session
 
 
 def test_always_schedule_trains_with_cc_on_from_the_first_update(ray_session):
-    algo = tiny_config(dve_value_head="dve", dve_num_heads=2, dve_cc_schedule="always").build_algo()
+    # The schedule is the learner's: sampling in the driver (no env runner actors) will do.
+    config = tiny_config(dve_value_head="dve", dve_num_heads=2, dve_cc_schedule="always")
+    algo = config.env_runners(num_env_runners=0).build_algo()
     try:
         result = algo.train()
     finally:
