@@ -193,7 +193,8 @@ def staging_dir() -> Path:
 
     Tune writes result.json under the session's directory (a path of the run's
     first timestamp, which a resumed run takes over) and copies it to the
-    storage path; a resumed run appends to what is there.
+    storage path; a resumed run appends to what is there, or, where nothing
+    is, to the storage path's copy.
     """
     from ray.train.constants import _get_ray_train_session_dir  # private: no public name
 
@@ -210,18 +211,16 @@ class KilledRun:
     experiment: Path
     log: list[tuple]  # (moment, mode, outcome, refusal rule, seconds since start)
     staged: Path  # staging_dir() of the run
-    staged_copy: Path  # staging_dir() as the last kill left it
 
     def copy_to(self, storage: Path) -> tuple[Path, list[str]]:
         """A copy of the experiment under `storage`: (its directory, the `rllib train` args).
 
-        Tune's staging of the run is put back as the last kill left it, so that
-        the copy resumes as the killed run itself would (not after another copy).
+        Tune's staging of the run is removed (as in a new Ray session), so that
+        the copy resumes from its own files, not from what another copy appended.
         """
         experiment = storage / NAME
         shutil.copytree(self.experiment, experiment)
         shutil.rmtree(self.staged, ignore_errors=True)
-        shutil.copytree(self.staged_copy, self.staged)
         return experiment, ["train", "file", str(self.path), "--storage-path", str(storage)]
 
 
@@ -367,12 +366,11 @@ def killed_run(ray_cluster, tmp_path_factory) -> KilledRun:
             for marker in held:
                 marker.unlink(missing_ok=True)
         staged = staging_dir()
-        shutil.copytree(staged, tmp_path / "staged")
     finally:
         hold_file.unlink(missing_ok=True)  # a held trial actor that outlived the kill lets go
         ray.shutdown()
     print("kills (moment, mode, outcome, refusal rule, s):", log)
-    return KilledRun(path, experiment, log, staged, tmp_path / "staged")
+    return KilledRun(path, experiment, log, staged)
 
 
 def test_resume_after_sigkill_continues_from_the_last_checkpoint(killed_run, ray_session, tmp_path):
