@@ -1,19 +1,19 @@
 """`rllib train file X.yaml --resume` after the driver was killed with SIGKILL.
 
-One held run is shared by the tests (the module's ``killed_run``): a real
-`rllib train` of a tiny DVEPPO experiment on the session's cluster, killed at
-each of a series of named moments, from the driver's start to a checkpoint
-saved but not yet recorded, resuming after each, and last while its trial is
-held before its third iteration ends, once Tune's state records its second
-checkpoint (HeldDVEPPO, tests/integration/held_rllib.py), so that no kill
-races the run's end. Each test resumes a copy of that killed experiment.
+A real `rllib train` runs a tiny DVEPPO experiment on the session's cluster
+and is killed once Tune's experiment state records its second checkpoint,
+while its trial is held before its third iteration ends (HeldDVEPPO,
+tests/integration/held_rllib.py), so the kill never races the run's end;
+`--resume` must then continue that trial from the checkpoint: the lifetime
+env-step count, the optimizer state (Adam's step count) and the L_CC switch
+go on from there, and the saved stop condition ends it. A copy of the killed
+experiment with a corrupted checkpoint file must be refused, naming the file.
 
-The first test: `--resume` must continue the trial from the checkpoint: the
-lifetime env-step count, the optimizer state (Adam's step count) and the L_CC
-switch go on from there, and the saved stop condition ends it. A copy with a
-corrupted checkpoint file must be refused, naming the file. The second cuts
-Tune's state files short before the last `--resume`, which must finish the
-run from its recorded checkpoint.
+The second test kills a held run at each of a series of named moments, from
+the driver's start to a checkpoint saved but not yet recorded, resuming
+after each, and cuts Tune's state files short before the last `--resume`,
+which must finish the run from its recorded checkpoint. The commands
+refused before Ray trains run in this process (``refused_here``).
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from fnmatch import fnmatch
 from pathlib import Path
 
@@ -59,15 +58,13 @@ assert SPEC[NAME]["config"]["train_batch_size_per_learner"] == BATCH
 
 # The trial waits before it returns iteration HOLD_AT while the hold file
 # exists: iterations 1 and 2 (checkpoint_000000 and _000001) are saved, the
-# stop condition (iteration 4) cannot be reached before the kill. Tune saves
-# its experiment state (which checkpoint each trial resumes from) at every
-# controller step here ("0"; 10 s by default), so that the held run records
-# its second checkpoint soon and the kills also land in Tune's in-place
-# rewrites of the file.
+# stop condition (iteration 4) cannot be reached before the kill.
 HOLD_AT = 3
-ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "0", "DVE_TEST_HOLD_AT": str(HOLD_AT)}
-POLL_S = 0.05
-EVENT_TIMEOUT_S = 180
+# Tune saves its experiment state (which checkpoint each trial resumes from)
+# at most every 10 s by default; every 2 s here, so that the held run records
+# its second checkpoint soon. (The kill test below saves at every step, "0",
+# so that its kills also land in Tune's in-place rewrites of the file.)
+ENV = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "2", "DVE_TEST_HOLD_AT": str(HOLD_AT)}
 
 
 def command(*args: str, cluster) -> list[str]:
@@ -97,6 +94,21 @@ def recorded_checkpoint(experiment: Path) -> tuple[str, Path | None]:
     [trial] = ExperimentAnalysis(str(experiment)).trials
     checkpoint = trial.checkpoint
     return trial.status, None if checkpoint is None else Path(checkpoint.path)
+
+
+def wait_for_second_checkpoint(experiment: Path, driver: subprocess.Popen, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert driver.poll() is None, "the run ended before its second checkpoint"
+        if list(experiment.glob("*/checkpoint_000001/rllib_checkpoint.json")):
+            try:
+                _, checkpoint = recorded_checkpoint(experiment)
+            except Exception:  # noqa: BLE001 (the state file is being written)
+                checkpoint = None
+            if checkpoint is not None and checkpoint.name >= "checkpoint_000001":
+                return
+        time.sleep(0.1)
+    raise AssertionError("no second checkpoint within the timeout")
 
 
 def wait_until_all_cpus_are_free(timeout: float) -> None:
@@ -138,246 +150,43 @@ def adam_steps(checkpoint: Path) -> float:
     return float(optimizer["state"]["state"][0]["step"])
 
 
-def files_of(experiment: Path) -> dict[str, tuple[int, int]]:
-    """(mtime, size) of every file under the experiment directory but Tune's kept state."""
-    if not experiment.is_dir():
-        return {}
-    found = {}
-    for p in experiment.rglob("*"):
-        relative = p.relative_to(experiment)
-        if relative.parts[0] == runner.STATE_BACKUP_DIR:
-            continue
-        try:
-            stat = p.stat()
-        except OSError:  # removed while listed
-            continue
-        found[str(relative)] = (stat.st_mtime_ns, stat.st_size)
-    return found
+def held_experiment(tmp_path: Path, spec: dict) -> tuple[Path, Path, list[str], Path]:
+    """(YAML file of `spec`, its experiment directory, the `rllib train` args, the hold file).
 
-
-def nothing_recoverable(experiment: Path) -> str | None:
-    """Why --resume may say nothing can be recovered at `experiment`, or None where it must resume.
-
-    The rule (dve_rllib.experiments.runner.recover_state): --resume must go
-    on if tuner.pkl and, of each kind of Tune's state files
-    (experiment_state-*, basic-variant-state-*), the newest is whole, has a
-    whole kept copy, or an older whole one remains.
+    The hold file exists: a run started with it named is held (held_rllib.py).
     """
-    backup = experiment / runner.STATE_BACKUP_DIR
-
-    def whole(name: str) -> bool:
-        return runner._whole(str(experiment / name)) or runner._whole(str(backup / name))
-
-    if not whole(runner.TUNER_FILE):
-        return "tuner.pkl broken, no whole copy"
-    for kind in ("experiment_state-", "basic-variant-state-"):
-        names = [p.name for p in experiment.glob(f"{kind}*.json")]
-        if kind == "experiment_state-" and not names:
-            return "no experiment_state"
-        if names and not any(whole(name) for name in names):
-            return f"no whole {kind}*"
-    return None
-
-
-def newest_recorded_checkpoint(experiment: Path) -> Path | None:
-    """The checkpoint Tune's newest whole experiment_state records for the trial, or None."""
-    try:
-        _, checkpoint = recorded_checkpoint(experiment)
-    except Exception:  # noqa: BLE001 (no state yet, or one being written)
-        return None
-    return checkpoint
-
-
-def staging_dir() -> Path:
-    """Where Tune's drivers keep the experiment's trial logs in this Ray session.
-
-    Tune writes result.json under the session's directory (a path of the run's
-    first timestamp, which a resumed run takes over) and copies it to the
-    storage path; a resumed run appends to what is there, or, where nothing
-    is, to the storage path's copy.
-    """
-    from ray.train.constants import _get_ray_train_session_dir  # private: no public name
-
-    return max(
-        Path(_get_ray_train_session_dir()).glob(f"*/{NAME}"), key=lambda p: p.stat().st_mtime
-    )
-
-
-@dataclass(frozen=True)
-class KilledRun:
-    """The held run after its last kill: its YAML file, experiment directory and kills."""
-
-    path: Path
-    experiment: Path
-    log: list[tuple]  # (moment, mode, outcome, refusal rule, seconds since start)
-    staged: Path  # staging_dir() of the run
-
-    def copy_to(self, storage: Path) -> tuple[Path, list[str]]:
-        """A copy of the experiment under `storage`: (its directory, the `rllib train` args).
-
-        Tune's staging of the run is removed (as in a new Ray session), so that
-        the copy resumes from its own files, not from what another copy appended.
-        """
-        experiment = storage / NAME
-        shutil.copytree(self.experiment, experiment)
-        shutil.rmtree(self.staged, ignore_errors=True)
-        return experiment, ["train", "file", str(self.path), "--storage-path", str(storage)]
-
-
-# Kills at named moments of the run, one run per moment, each resuming what
-# the one before left (Ray's cluster and the experiment are shared, so the
-# whole series costs about one short training): the driver just started; Tune
-# wrote tuner.pkl; Tune wrote (or, resuming, rewrote) an experiment_state
-# file; the trial's params.json was written; a checkpoint is in the trial
-# directory but not yet in Tune's state (the trial is held right after it
-# saved it); the trial is held after Tune's state recorded its second
-# checkpoint. The trial is held before iteration HOLD_AT returns, so no kill
-# races the run's end, and the two held moments are signalled by the trial
-# itself (<hold file>.held), not guessed from timing.
-@pytest.fixture(scope="module")
-def killed_run(ray_cluster, tmp_path_factory) -> KilledRun:
-    import ray
-
-    tmp_path = tmp_path_factory.mktemp("resume")
     path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(SPEC))
+    path.write_text(yaml.safe_dump(spec))
     storage = tmp_path / "results"
-    experiment = storage / NAME
     train = ["train", "file", str(path), "--storage-path", str(storage)]
     hold_file = tmp_path / "hold"
-    hold_file.touch()  # a run started with it named is held (held_rllib.py)
-    save_file = tmp_path / "hold-save"
-    held = {hold_file.with_name("hold.held"), save_file.with_name("hold-save.held")}
+    hold_file.touch()
+    return path, storage / NAME, train, hold_file
+
+
+def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tmp_path):
+    path, experiment, train, hold_file = held_experiment(tmp_path, SPEC)
     held_env = {**ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
-    second = f"checkpoint_{HOLD_AT - 2:06d}"  # checkpoint_00000N holds iteration N + 1
-    started = time.monotonic()
-
-    def changed(pattern: str):
-        def predicate(before: dict, now: dict) -> bool:
-            return any(fnmatch(p, pattern) and before.get(p) != key for p, key in now.items())
-
-        return predicate
-
-    def saved_not_recorded(before, now) -> bool:
-        return save_file.with_name("hold-save.held").exists()
-
-    recorded_at: list[float] = []
-
-    def held_after_recorded_checkpoint(before, now) -> bool:
-        """Held, Tune's state records the second checkpoint, and so does the copy --resume keeps.
-
-        Every later state records it too, so a kept copy written 0.5 s after
-        the live file was seen recording it (the copy is made within
-        milliseconds of its read) records it.
-        """
-        if not recorded_at:
-            if hold_file.with_name("hold.held").exists():
-                checkpoint = newest_recorded_checkpoint(experiment)
-                if checkpoint is not None and checkpoint.name >= second:
-                    recorded_at.append(time.time())
-            return False
-        kept = experiment / runner.STATE_BACKUP_DIR
-        return any(
-            p.stat().st_mtime > recorded_at[0] + 0.5 for p in kept.glob("experiment_state-*.json")
-        )
-
-    # (moment, predicate, whether the trial holds after saving a checkpoint)
-    events = [
-        ("started", None, False),
-        ("tuner.pkl written", changed(runner.TUNER_FILE), False),
-        ("experiment_state written", changed("experiment_state-*.json"), False),
-        ("params.json written", changed("*/params.json"), False),
-        ("checkpoint saved, not yet recorded", saved_not_recorded, True),
-        ("held after a recorded checkpoint", held_after_recorded_checkpoint, False),
-    ]
-    log: list[tuple] = []
-
-    def run_until(moment: str, predicate, args: list[str], env: dict, out: Path) -> int | None:
-        """Starts the held run and SIGKILLs it at `moment`: None, or its code if it ended first."""
-        before = files_of(experiment)
-        with out.open("w") as stream:
-            driver = subprocess.Popen(
-                command(*args, cluster=ray_cluster),
-                stdout=stream, stderr=subprocess.STDOUT, cwd=REPO, env=env,
-                start_new_session=True,  # its own process group, killed whole
-            )  # fmt: skip
-        deadline = time.monotonic() + EVENT_TIMEOUT_S
-        try:
-            while driver.poll() is None:
-                if predicate is None:
-                    break  # the driver's interpreter is starting: nothing written yet
-                if predicate(before, files_of(experiment)):
-                    break
-                if time.monotonic() > deadline:
-                    raise AssertionError(
-                        f"{moment}: not seen within {EVENT_TIMEOUT_S} s; {log}; "
-                        f"{out.read_text()[-3000:]}"
-                    )
-                time.sleep(POLL_S)
-        finally:
-            if driver.poll() is None:
-                os.killpg(driver.pid, signal.SIGKILL)
-            driver.wait(timeout=30)
-        return None if driver.returncode == -signal.SIGKILL else driver.returncode
-
-    ray.init(address=ray_cluster.address, log_to_driver=False)
-    try:
-        for moment, predicate, hold_save in events:
-            env = held_env
-            if hold_save:
-                save_file.touch()
-                env = {**held_env, "DVE_TEST_HOLD_SAVE_FILE": str(save_file)}
-            # A refused --resume (nothing whole saved yet) is followed by a fresh run.
-            for _ in range(2):
-                resume = (experiment / runner.TUNER_FILE).exists()
-                why = nothing_recoverable(experiment) if resume else None
-                out = tmp_path / f"run{len(log)}.out"
-                args = [*train, "--resume"] if resume else train
-                code = run_until(moment, predicate, args, env, out)
-                text = out.read_text()
-                # The killed driver's trial actor is gone before anything is read or run.
-                wait_until_all_cpus_are_free(timeout=60)
-                took = round(time.monotonic() - started, 1)
-                outcome = "killed" if code is None else code
-                log.append((moment, "resume" if resume else "fresh", outcome, why, took))
-                if code is None:
-                    # --resume went on, so the rule says something whole was there.
-                    assert why is None, (log, text[-3000:])
-                    break
-                # Only a refused --resume ends by itself, and only where the rule allows it.
-                assert resume and code == 2 and why is not None, (log, text[-3000:])
-                assert "nothing can be recovered" in text, (log, text[-3000:])
-                shutil.rmtree(experiment)  # as the message says: remove it, train anew
-            else:
-                raise AssertionError(f"{moment}: a fresh run was refused; {log}")
-            if moment == "started":
-                # Killed before Tune saved anything: --resume says so and starts nothing.
-                assert not experiment.exists(), log
-                status, err = refused_here(*train, "--resume", cluster=ray_cluster)
-                assert status == 2, err[-3000:]
-                [line] = err.strip().splitlines()
-                assert "--resume: nothing to resume at" in line, line
-            if hold_save:
-                # The kill landed with the checkpoint in the trial directory, unrecorded.
-                saved = Path(save_file.with_name("hold-save.held").read_text())
-                assert (saved / "rllib_checkpoint.json").exists(), (saved, log)
-                assert newest_recorded_checkpoint(experiment) != saved, (saved, log)
-                save_file.unlink()
-            for marker in held:
-                marker.unlink(missing_ok=True)
-        staged = staging_dir()
-    finally:
-        hold_file.unlink(missing_ok=True)  # a held trial actor that outlived the kill lets go
-        ray.shutdown()
-    print("kills (moment, mode, outcome, refusal rule, s):", log)
-    return KilledRun(path, experiment, log, staged)
-
-
-def test_resume_after_sigkill_continues_from_the_last_checkpoint(killed_run, ray_session, tmp_path):
-    experiment, train = killed_run.copy_to(tmp_path / "results")
     # The later runs name a hold file that does not exist: they are never held.
     env = {**ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")}
-    assert killed_run.log[-1][2] == "killed", killed_run.log
+
+    with (tmp_path / "first.out").open("w") as out:
+        driver = subprocess.Popen(
+            command(*train, cluster=ray_session),
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+            env=held_env,
+            start_new_session=True,  # its own process group, killed whole
+        )
+        try:
+            wait_for_second_checkpoint(experiment, driver, timeout=180)
+        finally:
+            os.killpg(driver.pid, signal.SIGKILL)
+            driver.wait(timeout=30)
+            hold_file.unlink()  # a held trial actor that outlived the kill lets go
+    assert driver.returncode == -signal.SIGKILL
+    wait_until_all_cpus_are_free(timeout=60)
 
     status, checkpoint = recorded_checkpoint(experiment)
     assert status != "TERMINATED" and checkpoint is not None
@@ -399,7 +208,7 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(killed_run, ray
     broken_file = broken_storage / NAME / trial.name / checkpoint.name / "algorithm_state.pkl"
     broken_file.write_bytes(broken_file.read_bytes()[:20])
     status, err = refused_here(
-        "train", "file", str(killed_run.path), "--storage-path", str(broken_storage), "--resume",
+        "train", "file", str(path), "--storage-path", str(broken_storage), "--resume",
         cluster=ray_session,
     )  # fmt: skip
     assert status == 2, err[-3000:]
@@ -455,16 +264,204 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(killed_run, ray
     )
 
 
-# A kill during a state write is made certain: the live experiment_state file
-# and tuner.pkl are cut short, as such a kill leaves them, before the last --resume.
-def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(
-    killed_run, ray_session, tmp_path
-):
+# Kills at named moments of a short run, one run per moment, each resuming
+# what the one before left (Ray's cluster and the experiment are shared, so the
+# whole series costs about one short training): the driver just started; Tune
+# wrote tuner.pkl; Tune wrote (or, resuming, rewrote) an experiment_state
+# file; the trial's params.json was written; a checkpoint is in the trial
+# directory but not yet in Tune's state (the trial is held right after it
+# saved it); the trial is held after Tune's state recorded its checkpoint.
+# Tune saves its state at every controller step here ("0"), so the kills
+# also land in its in-place rewrites. The trial is held before iteration
+# KILL_HOLD_AT returns, so no kill races the run's end, and the two held
+# moments are signalled by the trial itself (<hold file>.held), not guessed
+# from timing. A kill during a state write is made certain at the end: the
+# live experiment_state file and tuner.pkl are cut short, as such a kill
+# leaves them, before the last --resume.
+KILL_STOP = 3
+KILL_HOLD_AT = 2
+KILL_ENV = {**ENV, "TUNE_GLOBAL_CHECKPOINT_S": "0", "DVE_TEST_HOLD_AT": str(KILL_HOLD_AT)}
+KILL_SPEC = tiny_experiment_spec(
+    NAME,
+    run="HeldDVEPPO",
+    stop={"training_iteration": KILL_STOP},
+    checkpoint_config={"checkpoint_frequency": 1},
+)
+POLL_S = 0.05
+EVENT_TIMEOUT_S = 180
+
+
+def files_of(experiment: Path) -> dict[str, tuple[int, int]]:
+    """(mtime, size) of every file under the experiment directory but Tune's kept state."""
+    if not experiment.is_dir():
+        return {}
+    found = {}
+    for p in experiment.rglob("*"):
+        relative = p.relative_to(experiment)
+        if relative.parts[0] == runner.STATE_BACKUP_DIR:
+            continue
+        try:
+            stat = p.stat()
+        except OSError:  # removed while listed
+            continue
+        found[str(relative)] = (stat.st_mtime_ns, stat.st_size)
+    return found
+
+
+def nothing_recoverable(experiment: Path) -> str | None:
+    """Why --resume may say nothing can be recovered at `experiment`, or None where it must resume.
+
+    The rule (dve_rllib.experiments.runner.recover_state): --resume must go
+    on if tuner.pkl and, of each kind of Tune's state files
+    (experiment_state-*, basic-variant-state-*), the newest is whole, has a
+    whole kept copy, or an older whole one remains.
+    """
+    backup = experiment / runner.STATE_BACKUP_DIR
+
+    def whole(name: str) -> bool:
+        return runner._whole(str(experiment / name)) or runner._whole(str(backup / name))
+
+    if not whole(runner.TUNER_FILE):
+        return "tuner.pkl broken, no whole copy"
+    for kind in ("experiment_state-", "basic-variant-state-"):
+        names = [p.name for p in experiment.glob(f"{kind}*.json")]
+        if kind == "experiment_state-" and not names:
+            return "no experiment_state"
+        if names and not any(whole(name) for name in names):
+            return f"no whole {kind}*"
+    return None
+
+
+def newest_recorded_checkpoint(experiment: Path) -> Path | None:
+    """The checkpoint Tune's newest whole experiment_state records for the trial, or None."""
+    try:
+        _, checkpoint = recorded_checkpoint(experiment)
+    except Exception:  # noqa: BLE001 (no state yet, or one being written)
+        return None
+    return checkpoint
+
+
+def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_session, tmp_path):
+    _, experiment, train, hold_file = held_experiment(tmp_path, KILL_SPEC)
+    save_file = tmp_path / "hold-save"
+    held = {hold_file.with_name("hold.held"), save_file.with_name("hold-save.held")}
+    held_env = {**KILL_ENV, "DVE_TEST_HOLD_FILE": str(hold_file)}
     started = time.monotonic()
-    log = killed_run.log
-    experiment, train = killed_run.copy_to(tmp_path / "results")
-    # The files Tune rewrites in place cut short, as the kill leaves them
-    # (tuner.pkl too: a resumed run's syncer rewrites it).
+
+    def changed(pattern: str):
+        def predicate(before: dict, now: dict) -> bool:
+            return any(fnmatch(p, pattern) and before.get(p) != key for p, key in now.items())
+
+        return predicate
+
+    def saved_not_recorded(before, now) -> bool:
+        return save_file.with_name("hold-save.held").exists()
+
+    recorded_at: list[float] = []
+
+    def held_after_recorded_checkpoint(before, now) -> bool:
+        """Held, Tune's state records the checkpoint, and so does the copy --resume keeps.
+
+        Every later state records it too, so a kept copy written 0.5 s after
+        the live file was seen recording it (the copy is made within
+        milliseconds of its read) records it.
+        """
+        if not recorded_at:
+            if hold_file.with_name("hold.held").exists():
+                if newest_recorded_checkpoint(experiment) is not None:
+                    recorded_at.append(time.time())
+            return False
+        kept = experiment / runner.STATE_BACKUP_DIR
+        return any(
+            p.stat().st_mtime > recorded_at[0] + 0.5 for p in kept.glob("experiment_state-*.json")
+        )
+
+    # (moment, predicate, whether the trial holds after saving a checkpoint)
+    events = [
+        ("started", None, False),
+        ("tuner.pkl written", changed(runner.TUNER_FILE), False),
+        ("experiment_state written", changed("experiment_state-*.json"), False),
+        ("params.json written", changed("*/params.json"), False),
+        ("checkpoint saved, not yet recorded", saved_not_recorded, True),
+        ("held after a recorded checkpoint", held_after_recorded_checkpoint, False),
+    ]
+    log: list[tuple] = []  # (moment, mode, outcome, refusal rule, seconds since start)
+
+    def run_until(moment: str, predicate, args: list[str], env: dict, out: Path) -> int | None:
+        """Starts the held run and SIGKILLs it at `moment`: None, or its code if it ended first."""
+        before = files_of(experiment)
+        with out.open("w") as stream:
+            driver = subprocess.Popen(
+                command(*args, cluster=ray_session),
+                stdout=stream, stderr=subprocess.STDOUT, cwd=REPO, env=env,
+                start_new_session=True,  # its own process group, killed whole
+            )  # fmt: skip
+        deadline = time.monotonic() + EVENT_TIMEOUT_S
+        try:
+            while driver.poll() is None:
+                if predicate is None:
+                    break  # the driver's interpreter is starting: nothing written yet
+                if predicate(before, files_of(experiment)):
+                    break
+                if time.monotonic() > deadline:
+                    raise AssertionError(
+                        f"{moment}: not seen within {EVENT_TIMEOUT_S} s; {log}; "
+                        f"{out.read_text()[-3000:]}"
+                    )
+                time.sleep(POLL_S)
+        finally:
+            if driver.poll() is None:
+                os.killpg(driver.pid, signal.SIGKILL)
+            driver.wait(timeout=30)
+        return None if driver.returncode == -signal.SIGKILL else driver.returncode
+
+    for moment, predicate, hold_save in events:
+        env = held_env
+        if hold_save:
+            save_file.touch()
+            env = {**held_env, "DVE_TEST_HOLD_SAVE_FILE": str(save_file)}
+        # A refused --resume (nothing whole saved yet) is followed by a fresh run.
+        for _ in range(2):
+            resume = (experiment / runner.TUNER_FILE).exists()
+            why = nothing_recoverable(experiment) if resume else None
+            out = tmp_path / f"run{len(log)}.out"
+            args = [*train, "--resume"] if resume else train
+            code = run_until(moment, predicate, args, env, out)
+            text = out.read_text()
+            # The killed driver's trial actor is gone before anything is read or run.
+            wait_until_all_cpus_are_free(timeout=60)
+            took = round(time.monotonic() - started, 1)
+            outcome = "killed" if code is None else code
+            log.append((moment, "resume" if resume else "fresh", outcome, why, took))
+            if code is None:
+                # --resume went on, so the rule says something whole was there.
+                assert why is None, (log, text[-3000:])
+                break
+            # Only a refused --resume ends by itself, and only where the rule allows it.
+            assert resume and code == 2 and why is not None, (log, text[-3000:])
+            assert "nothing can be recovered" in text, (log, text[-3000:])
+            shutil.rmtree(experiment)  # as the message says: remove it, train anew
+        else:
+            raise AssertionError(f"{moment}: a fresh run was refused; {log}")
+        if moment == "started":
+            # Killed before Tune saved anything: --resume says so and starts nothing.
+            assert not experiment.exists(), log
+            status, err = refused_here(*train, "--resume", cluster=ray_session)
+            assert status == 2, err[-3000:]
+            [line] = err.strip().splitlines()
+            assert "--resume: nothing to resume at" in line, line
+        if hold_save:
+            # The kill landed with the checkpoint in the trial directory, unrecorded.
+            saved = Path(save_file.with_name("hold-save.held").read_text())
+            assert (saved / "rllib_checkpoint.json").exists(), (saved, log)
+            assert newest_recorded_checkpoint(experiment) != saved, (saved, log)
+            save_file.unlink()
+        for marker in held:
+            marker.unlink(missing_ok=True)
+    print("kills (moment, mode, outcome, refusal rule, s):", log)
+
+    # A kill during a state write: the files Tune rewrites in place cut short,
+    # as the kill leaves them (tuner.pkl too: a resumed run's syncer rewrites it).
     [trial] = trial_dirs(experiment)
     checkpoint = newest_recorded_checkpoint(experiment)
     assert checkpoint is not None and checkpoint.parent == trial, log
@@ -480,28 +477,29 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(
         return [json.loads(line)["training_iteration"] for line in text.splitlines() if line]
 
     before = iterations()
+    hold_file.unlink()
     final = subprocess.run(
         command(*train, "--resume", cluster=ray_session),
         capture_output=True, text=True, timeout=300, cwd=REPO,
-        env={**ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")},
+        env={**KILL_ENV, "DVE_TEST_HOLD_FILE": str(tmp_path / "no-hold")},
     )  # fmt: skip
     assert final.returncode == 0, (log, final.stderr[-3000:])
     for broken in (live, tuner):
         assert f"--resume: {broken} was empty or cut short" in final.stderr, final.stderr[-3000:]
     # A kill may have cut other state files short as well: each one restored.
     assert final.stderr.count("restored the last good copy, saved ") >= 2, final.stderr[-3000:]
-    assert f"  trained {STOP_ITERATION} iteration(s), " in final.stdout, final.stdout[-3000:]
+    assert f"  trained {KILL_STOP} iteration(s), " in final.stdout, final.stdout[-3000:]
     assert recorded_checkpoint(experiment)[0] == "TERMINATED"
     assert trial_dirs(experiment) == [trial]
     # It went on from the recorded checkpoint (not from iteration 1 again) to
     # the saved stop; the runs killed before a recorded checkpoint restarted
     # the trial, so iteration 1 was reported more than once before.
     resumed_from = int(checkpoint.name.removeprefix("checkpoint_")) + 1
-    assert resumed_from == HOLD_AT - 1, checkpoint
+    assert resumed_from == KILL_HOLD_AT - 1, checkpoint
     after = iterations()
     assert set(before) == set(range(1, resumed_from + 1)), before
     assert after[: len(before)] == before, after
-    assert after[len(before) :] == list(range(resumed_from + 1, STOP_ITERATION + 1)), after
-    last = rows_by_iteration(trial)[STOP_ITERATION]
-    assert last["env_runners"]["num_env_steps_sampled_lifetime"] == STOP_ITERATION * BATCH
-    print(f"the last resume: {time.monotonic() - started:.1f} s")
+    assert after[len(before) :] == list(range(resumed_from + 1, KILL_STOP + 1)), after
+    last = rows_by_iteration(trial)[KILL_STOP]
+    assert last["env_runners"]["num_env_steps_sampled_lifetime"] == KILL_STOP * BATCH
+    print(f"kills and resumes: {time.monotonic() - started:.1f} s")
