@@ -12,11 +12,14 @@ experiment with a corrupted checkpoint file must be refused, naming the file.
 The second test kills a held run at each of a series of named moments, from
 the driver's start to a checkpoint saved but not yet recorded, resuming
 after each, and cuts Tune's state files short before the last `--resume`,
-which must finish the run from its recorded checkpoint.
+which must finish the run from its recorded checkpoint. The commands
+refused before Ray trains run in this process (``refused_here``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import pickle
@@ -31,7 +34,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from dve_rllib.cli.main import main as rllib_main
 from dve_rllib.experiments import tune_state
+from tests.integration import held_rllib
 from tests.integration.small import tiny_experiment_spec
 
 pytestmark = pytest.mark.slow
@@ -68,6 +73,18 @@ def command(*args: str, cluster) -> list[str]:
         sys.executable, "-m", "tests.integration.held_rllib", *args,
         "--ray-address", cluster.address,
     ]  # fmt: skip
+
+
+def refused_here(*args: str, cluster) -> tuple[int, str]:
+    """`rllib ARGS` in this process, for the commands refused before Ray trains: (status, stderr).
+
+    As ``command`` runs them, with HeldDVEPPO registered (holding nothing).
+    """
+    held_rllib.register({"DVE_TEST_HOLD_FILE": os.devnull + ".no-hold", "DVE_TEST_HOLD_AT": "1"})
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        status = rllib_main([*args, "--ray-address", cluster.address])
+    return status, err.getvalue()
 
 
 def recorded_checkpoint(experiment: Path) -> tuple[str, Path | None]:
@@ -190,23 +207,21 @@ def test_resume_after_sigkill_continues_from_the_last_checkpoint(ray_session, tm
     shutil.copytree(experiment, broken_storage / NAME)
     broken_file = broken_storage / NAME / trial.name / checkpoint.name / "algorithm_state.pkl"
     broken_file.write_bytes(broken_file.read_bytes()[:20])
-    refused = subprocess.run(
-        command("train", "file", str(path), "--storage-path", str(broken_storage), "--resume",
-                cluster=ray_session),
-        capture_output=True, text=True, timeout=120, cwd=REPO, env=env,
+    status, err = refused_here(
+        "train", "file", str(path), "--storage-path", str(broken_storage), "--resume",
+        cluster=ray_session,
     )  # fmt: skip
-    assert refused.returncode == 2, refused.stderr[-3000:]
-    [line] = refused.stderr.strip().splitlines()
+    assert status == 2, err[-3000:]
+    [line] = err.strip().splitlines()
     assert line.startswith(f"rllib: error: {broken_file}: corrupted checkpoint file"), line
 
     # --stop/--config cannot change a saved experiment.
-    with_stop = subprocess.run(
-        command(*train, "--resume", "--stop", '{"training_iteration": 9}', cluster=ray_session),
-        capture_output=True, text=True, timeout=120, cwd=REPO, env=env,
-    )  # fmt: skip
-    assert with_stop.returncode == 2
-    assert "--resume continues the saved experiments" in with_stop.stderr
-    assert "--stop cannot change them" in with_stop.stderr
+    status, err = refused_here(
+        *train, "--resume", "--stop", '{"training_iteration": 9}', cluster=ray_session
+    )
+    assert status == 2
+    assert "--resume continues the saved experiments" in err
+    assert "--stop cannot change them" in err
 
     resumed = subprocess.run(
         command(*train, "--resume", cluster=ray_session),
@@ -432,12 +447,9 @@ def test_resume_after_kills_at_named_moments_completes_the_saved_experiment(ray_
         if moment == "started":
             # Killed before Tune saved anything: --resume says so and starts nothing.
             assert not experiment.exists(), log
-            refused = subprocess.run(
-                command(*train, "--resume", cluster=ray_session),
-                capture_output=True, text=True, timeout=120, cwd=REPO, env=held_env,
-            )  # fmt: skip
-            assert refused.returncode == 2, refused.stderr[-3000:]
-            [line] = refused.stderr.strip().splitlines()
+            status, err = refused_here(*train, "--resume", cluster=ray_session)
+            assert status == 2, err[-3000:]
+            [line] = err.strip().splitlines()
             assert "--resume: nothing to resume at" in line, line
         if hold_save:
             # The kill landed with the checkpoint in the trial directory, unrecorded.
