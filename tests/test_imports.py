@@ -78,81 +78,91 @@ def test_layers_import_only_downwards(module, forbidden):
 PACKAGE = Path(__file__).resolve().parents[1] / "dve_rllib"
 
 
-def _root_names_imported(path: Path) -> list[str]:
-    """What ``path`` takes from the package root itself (not from a submodule of it)."""
-    found = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-        if isinstance(node, ast.Import):
-            found += [alias.name for alias in node.names if alias.name == "dve_rllib"]
-        elif isinstance(node, ast.ImportFrom) and node.module == "dve_rllib" and node.level == 0:
-            for alias in node.names:
-                submodule = PACKAGE / alias.name
-                if not (submodule.with_suffix(".py").is_file() or submodule.is_dir()):
-                    found.append(f"from dve_rllib import {alias.name}")
-    return found
-
-
-@pytest.mark.parametrize("layer", ["algorithms", "models", "connectors", "envs"])
-def test_lower_layers_do_not_import_the_package_root(layer):
-    # The root (register(), the lazy DVEPPOConfig) sits above every layer: a layer
-    # that imported it, e.g. to register on import, would run an arrow upwards.
-    offenders = {
-        str(path.relative_to(PACKAGE)): names
-        for path in sorted((PACKAGE / layer).rglob("*.py"))
-        if (names := _root_names_imported(path))
-    }
-    assert offenders == {}
-
-
 def _dve_modules_imported(path: Path) -> set[str]:
-    """Every dve_rllib module ``path`` imports, at the top or inside a function."""
+    """Every dve_rllib module ``path`` imports, at the top or inside a function.
+
+    ``from dve_rllib import x`` counts as ``dve_rllib.x`` when x is a submodule and
+    as ``dve_rllib`` (the package root) otherwise.
+    """
     found = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
-            found |= {alias.name for alias in node.names if alias.name.startswith("dve_rllib.")}
-        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("dve_rllib."):
-            found.add(node.module)
+            found |= {alias.name for alias in node.names if alias.name.startswith("dve_rllib")}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            if node.module == "dve_rllib":
+                for alias in node.names:
+                    submodule = PACKAGE / alias.name
+                    is_module = submodule.with_suffix(".py").is_file() or submodule.is_dir()
+                    found.add(f"dve_rllib.{alias.name}" if is_module else "dve_rllib")
+            elif (node.module or "").startswith("dve_rllib."):
+                found.add(node.module)
     return found
 
 
-@pytest.mark.parametrize(
-    "layer, forbidden",
-    [
-        ("algorithms", ("dve_rllib.analysis", "dve_rllib.cli", "dve_rllib.experiments")),
-        ("connectors", ("dve_rllib.analysis", "dve_rllib.cli", "dve_rllib.experiments")),
-        ("models", ("dve_rllib.algorithms", "dve_rllib.analysis", "dve_rllib.cli")),
-        ("envs", ("dve_rllib.models", "dve_rllib.algorithms", "dve_rllib.analysis")),
-        ("experiments", ("dve_rllib.cli",)),
-        ("analysis", ("dve_rllib.cli",)),
-    ],
-)
-def test_no_import_runs_upwards_even_inside_a_function(layer, forbidden):
-    # A function-level import hides from the fresh-interpreter test above
-    # until the function runs; the source shows it.
-    offenders = {}
-    for path in sorted((PACKAGE / layer).rglob("*.py")):
-        upward = sorted(m for m in _dve_modules_imported(path) if m.startswith(forbidden))
-        if upward:
-            offenders[str(path.relative_to(PACKAGE))] = upward
-    assert offenders == {}
-
-
-#: The method core (docs/architecture.md): the top-level modules and these folders.
+#: The three layers of docs/architecture.md.
 CORE_FOLDERS = ("models", "algorithms", "connectors", "checkpoint")
 DOMAINS = ("dve_rllib.procgen", "dve_rllib.navigation", "dve_rllib.testbed")
+TOOLING = (
+    "dve_rllib.experiments",
+    "dve_rllib.analysis",
+    "dve_rllib.cli",
+    "dve_rllib.local_ray",
+    "dve_rllib.tuned_examples",
+)
+#: The tooling a domain may use: leaves that import no domain (checked below).
+TOOLING_FOR_DOMAINS = (
+    "dve_rllib.analysis.errors",
+    "dve_rllib.analysis.outputs",
+    "dve_rllib.local_ray.head",
+)
 
 
-def test_the_core_imports_no_domain_even_inside_a_function():
+def _core_files() -> list[Path]:
+    core = [p for p in sorted(PACKAGE.glob("*.py")) if p.name != "__init__.py"]
+    return core + [p for folder in CORE_FOLDERS for p in sorted((PACKAGE / folder).rglob("*.py"))]
+
+
+def _offenders(paths, bad) -> dict[str, list[str]]:
+    return {
+        str(path.relative_to(PACKAGE)): found
+        for path in paths
+        if (found := sorted(m for m in _dve_modules_imported(path) if bad(m)))
+    }
+
+
+def test_the_core_imports_no_domain_no_tooling_and_not_the_root_even_inside_a_function():
     # The default module's spec names the domains' modules as import paths
     # (models/spec.py), resolved when a module is built, never imported here.
-    core = [p for p in PACKAGE.glob("*.py") if p.name != "__init__.py"]
-    core += [p for folder in CORE_FOLDERS for p in sorted((PACKAGE / folder).rglob("*.py"))]
-    offenders = {
-        str(path.relative_to(PACKAGE)): found
-        for path in core
-        if (found := sorted(m for m in _dve_modules_imported(path) if m.startswith(DOMAINS)))
-    }
-    assert offenders == {}
+    # A function-level import hides from the fresh-interpreter tests above
+    # until the function runs; the source shows it.
+    def bad(module: str) -> bool:
+        return module == "dve_rllib" or module.startswith(DOMAINS + TOOLING)
+
+    assert _offenders(_core_files(), bad) == {}
+
+
+@pytest.mark.parametrize("domain", DOMAINS)
+def test_a_domain_imports_the_core_and_only_the_tooling_leaves(domain):
+    def bad(module: str) -> bool:
+        other_domain = module.startswith(DOMAINS) and not module.startswith(domain)
+        tooling = module.startswith(TOOLING) and module not in TOOLING_FOR_DOMAINS
+        return other_domain or tooling
+
+    files = sorted((PACKAGE / domain.split(".")[1]).rglob("*.py"))
+    assert files and _offenders(files, bad) == {}
+
+
+def test_the_tooling_leaves_import_no_domain():
+    files = [
+        PACKAGE / (name.split(".", 1)[1].replace(".", "/") + ".py") for name in TOOLING_FOR_DOMAINS
+    ]
+    assert _offenders(files, lambda m: m.startswith(DOMAINS)) == {}
+
+
+@pytest.mark.parametrize("layer", ["experiments", "analysis"])
+def test_no_tooling_below_the_cli_imports_it(layer):
+    files = sorted((PACKAGE / layer).rglob("*.py"))
+    assert files and _offenders(files, lambda m: m.startswith("dve_rllib.cli")) == {}
 
 
 def test_the_default_spec_loads_no_domain_until_it_builds():

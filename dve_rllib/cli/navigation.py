@@ -24,7 +24,7 @@ the "savn_offline" backend, or SAVN's own code, reads them as it reads
 SAVN's data. ``time-miniworld`` times building one scene and rendering
 all its frames. ``import-savn-weights WEIGHTS --out DIR`` writes SAVN's
 published agents as checkpoints that ``rllib evaluate`` reads
-(``dve_rllib.navigation.savn.pretrained``). The parser imports neither Ray nor
+(``dve_rllib.experiments.savn_checkpoint``). The parser imports neither Ray nor
 MiniWorld.
 """
 
@@ -247,7 +247,7 @@ def time_miniworld(args: argparse.Namespace) -> int:
 
 def import_weights(args: argparse.Namespace) -> int:
     """``rllib navigation import-savn-weights``: one of SAVN's agents as a checkpoint."""
-    from dve_rllib.navigation.savn.pretrained import import_savn_weights
+    from dve_rllib.experiments.savn_checkpoint import import_savn_weights
     from dve_rllib.navigation.savn.weights import SavnWeightsError
 
     output.quiet_logs()  # RLlib's deprecation note on building any RLModule

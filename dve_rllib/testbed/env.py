@@ -1,71 +1,9 @@
-"""A tiny multi-scene testbed with exact, history-dependent ground-truth values.
+"""A tiny multi-scene testbed with exact, history-dependent ground-truth values V(h, M).
 
-Why it exists: the paper's claims (sec. 3) are about the *true* joint value
-V(s, M) of a state in a scene, which ProcGen can only approximate (the paper
-fine-tunes one critic per level). Here V(h, M) is computed exactly, by dynamic
-programming over every history h of a recurrent policy, so the value
-prediction error of Theorem 1 and the variance of the policy gradient can be
-measured without approximation.
-
-The scenes. A corridor of ``length`` cells (odd); the agent starts in the
-middle cell and moves left / (stays) / right, bounded by the walls, for
-exactly ``horizon`` steps. ``num_scenes`` scenes (MDPs) share these dynamics
-and differ only in their rewards: scene m's goal is the left wall for even m
-and the right wall for odd m, and every step that ends on the goal pays the
-scene's payoff 1 / (1 + m // 2) (1, 1, 1/2, 1/2, 1/3, ...), any other step 0.
-Each episode's scene is drawn uniformly at ``reset()``.
-
-The observation (float32 vector, all entries 0 or 1) is the concatenation of
-
-- a one-hot of the cell (``length``),
-- a one-hot of the time step t = 0 .. horizon (``horizon + 1``),
-- the cue: a one-hot of the scene during the first ``cue_steps`` steps
-  (t < cue_steps), all zeros afterwards (``num_scenes``).
-
-Why these properties, one by one:
-
-- *Identical-looking states with different values*: after the cue the
-  observation depends only on (cell, time), which the same actions reach in
-  every scene, while the value of a cell depends on the scene's goal side and
-  payoff. The value of one observation is a mixture of up to ``num_scenes``
-  modes, one per scene: the paper's clustering hypothesis (sec. 3.2) in
-  miniature.
-- *The modes survive a good policy*: the scenes with the same goal side (0
-  and 2, or 1 and 3) call for the same actions, so even an optimal agent
-  walks through the very same observations in them, at values that differ by
-  the payoff. (With distinct goal cells only, a good agent's position would
-  soon reveal the scene and the ambiguity would vanish as training
-  succeeds.) As in ProcGen, where levels look alike and call for similar
-  play but pay differently, the policy needs less of the scene (its side)
-  than the critic (side and payoff).
-- *The scene is inferable from the trajectory*: the cue of the first steps
-  names it, so a critic that remembers the cue (an LSTM) can in principle
-  predict V(h, M) exactly, while the best critic of the current observation
-  alone can only predict the mixture's mean E[V | o_t] (a scene-generic
-  V(s)); see ``dve_rllib.testbed.study``.
-- *Markov apart from the scene*: the time step is observed, so within one
-  scene the current observation is a sufficient statistic; the scene is the
-  only hidden variable, the one the study is about.
-- *Exact values are cheap*: the dynamics are deterministic, so a history is
-  determined by (scene, action prefix) and the tree of histories has
-  ``num_scenes * num_actions ** t`` nodes at depth t (13,120 decision nodes
-  for the defaults); ``horizon`` is capped at 12 and ``num_scenes`` at 8 to
-  keep it so.
-
-The episode always ends by termination at t = horizon (the horizon is part of
-the MDP, and the time step is observed), never by truncation.
-``info["level_seed"]`` is the scene id on reset and on every step, as the
-ProcGen env names its level.
-
-Exact values: :func:`exact_values` evaluates any history-dependent policy
-(``policy_fn(histories) -> action probabilities``) by backward recursion over
-the history tree,
-
-    V(h, M) = sum_a pi(a | h) [ r_M(h, a) + gamma V(h a, M) ],
-
-and also returns each node's on-policy probability. :func:`markov_values`
-does the same on the (time, cell) state space for a Markov policy given as a
-table, an independent code path that the tests hold the tree against.
+``MultiSceneTestbed`` is a corridor whose scenes differ only in their rewards and
+are named by a cue in the first steps; :func:`exact_values` evaluates any
+history-dependent policy over the tree of histories, :func:`markov_values` a
+Markov one on the (time, cell) states. docs/testbed.md gives the design.
 """
 
 from __future__ import annotations

@@ -451,8 +451,8 @@ NAVIGATION_TABLE_SEEDS = (0, 1, 2)
 NAVIGATION_TABLE_METHODS = ("a3c", "dve_a3c", "savn", "dynamic_savn")
 
 #: The two overrides that shrink table1.yaml to minutes on 2 CPUs (every
-#: cell, one seed: 24 trials, one short iteration each with one evaluation
-#: episode on unseen levels):
+#: cell, one seed: 24 trials, one short iteration each of one env and a small
+#: CNN-LSTM, with one evaluation episode on unseen levels):
 #: `rllib train file tuned_examples/table1.yaml --stop STOP --config CONFIG`
 #: with these as JSON.
 TABLE1_TINY_STOP = {"training_iteration": 1}
@@ -460,12 +460,17 @@ TABLE1_TINY_CONFIG = {
     "seed": {"grid_search": [0]},
     "num_learners": 0,
     "num_env_runners": 0,
-    "num_envs_per_env_runner": 2,
+    "num_envs_per_env_runner": 1,
     "rollout_fragment_length": 32,
-    "train_batch_size_per_learner": 64,
-    "minibatch_size": 64,
+    "train_batch_size_per_learner": 32,
+    "minibatch_size": 32,
     "num_epochs": 1,
-    "model_config": {"lstm_cell_size": 16, "max_seq_len": 16},
+    "model_config": {
+        "cnn_channels": [4, 8, 8],
+        "cnn_out_dim": 32,
+        "lstm_cell_size": 16,
+        "max_seq_len": 16,
+    },
     "env_config": {"distribution_mode": "easy"},
     "evaluation_interval": 1,
     "evaluation_duration": 1,
@@ -557,7 +562,7 @@ TABLE1_HEADER = """\
 # One trial needs 10 CPUs (4 learners, 4 env runners, 1 evaluation runner,
 # itself); on a Ray cluster (cluster/) add --ray-address and the same file runs
 # unchanged, as many trials at once as the cluster holds. On 2 CPUs, in
-# minutes (1 iteration of 64 env steps per trial, one seed, easy levels):
+# minutes (1 iteration of 32 env steps per trial, one seed, easy levels):
 #     rllib train file tuned_examples/{file} --storage-path results/table1 \\
 #       --stop '{stop}' \\
 #       --config '{config}'

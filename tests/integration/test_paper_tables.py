@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -68,7 +69,10 @@ def test_table1_at_the_tiny_scale_renders_every_game_and_variant(ray_cluster, tm
     for row in rows:
         for slug in VARIANT_SLUGS:
             assert row[f"total_reward_{slug}_n"] == "1", (row["game"], slug)
-            assert float(row[f"total_reward_{slug}_mean"]) >= 0.0  # ProcGen rewards are >= 0
+            total_reward = float(row[f"total_reward_{slug}_mean"])
+            assert math.isfinite(total_reward), (row["game"], slug)
+            # FruitBot penalises the non-fruit it eats; the other seven games pay >= 0.
+            assert row["game"] == "fruitbot" or total_reward >= 0.0, (row["game"], slug)
     markdown = (out / "table1.md").read_text().splitlines()
     header = (
         "| Class | Environment | "
