@@ -91,6 +91,23 @@ def is_number(value: Any) -> bool:
     )
 
 
+def describe(value: Any) -> str:
+    """'a string', 'a list', ...: the YAML/JSON kind of a value, for messages."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "a mapping"
+    return f"a {type(value).__name__}"
+
+
 def suggestion(key: Any, names: Iterable[str]) -> str:
     """``"; did you mean 'x'?"`` naming the closest spellings of ``key`` in ``names``, or ``""``."""
     close = (

@@ -21,10 +21,10 @@ from typing import Any
 
 import yaml
 
-from dve_rllib.experiments.errors import ExperimentError, describe, suggest
+from dve_rllib.experiments.errors import ExperimentError, suggest
 from dve_rllib.experiments.schema import check_checkpoint_field, checkpoint_fields
 from dve_rllib.experiments.search_spaces import check_search_spaces, is_search_space
-from dve_rllib.options import is_int, is_number
+from dve_rllib.options import describe, is_int, is_number
 
 DEFAULT_STORAGE_PATH = "~/ray_results"
 

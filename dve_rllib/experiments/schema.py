@@ -19,9 +19,9 @@ from collections.abc import Callable, Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
 from dve_rllib import rllib_private
-from dve_rllib.experiments.errors import ExperimentError, describe, first_line
+from dve_rllib.experiments.errors import ExperimentError, first_line
 from dve_rllib.experiments.search_spaces import is_search_space, search_candidates
-from dve_rllib.options import is_int, is_number
+from dve_rllib.options import describe, is_int, is_number
 
 # Ray and RLlib are imported inside the functions: the `rllib` parser imports
 # this module and stays Ray-free.

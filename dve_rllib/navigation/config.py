@@ -20,7 +20,7 @@ from typing import Any
 
 from dve_rllib.navigation import task
 from dve_rllib.navigation.backends.offline.savn_format import check_data_dir
-from dve_rllib.options import is_int, suggestion
+from dve_rllib.options import describe, is_int, suggestion
 
 SCENE_SAMPLING = ("savn", "partition")
 # SAVN's choices first: they are the defaults.
@@ -85,19 +85,6 @@ def _names(value: Any, key: str, check) -> tuple[str, ...] | None:
     return tuple(check(name) for name in value)
 
 
-def _kind(value: Any) -> str:
-    """'a number', 'a list', ...: the YAML kind of a value, for messages."""
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int | float):
-        return "a number"
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, dict):
-        return "a mapping"
-    return f"a {type(value).__name__}"
-
-
 @dataclass(frozen=True)
 class NavigationConfig:
     """A checked navigation env_config (see ``NavigationEnv`` for what each key does).
@@ -157,7 +144,7 @@ class NavigationConfig:
         for key, _ in _PATH_KEYS:
             value = merged.get(key)
             if value is not None and not isinstance(value, str | os.PathLike):
-                raise ValueError(f"{key} is {_kind(value)} {value!r}; must be a path")
+                raise ValueError(f"{key} is {describe(value)} {value!r}; must be a path")
         num_envs = int(merged["num_envs_per_env_runner"])
         if num_envs < 1:
             raise ValueError(
