@@ -82,6 +82,16 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
         raise
 
 
+def write_report(path: Path, report: dict[str, Any], summary) -> dict[str, Any]:
+    """``report`` with the machine and the commit, written to ``path``; prints ``summary(report)``."""
+    report = {**report, "machine": machine_info(), **git_info()}
+    write_json_atomic(path, report)
+    print()
+    print(summary(report))
+    print(f"written: {path}")
+    return report
+
+
 # --- the ProcGen roofline -----------------------------------------------------------
 
 

@@ -41,9 +41,7 @@ from benchmarks.common import (  # noqa: E402
 )
 from benchmarks.reporting import (  # noqa: E402
     format_roofline_table,
-    git_info,
-    machine_info,
-    write_json_atomic,
+    write_report,
 )
 
 OBS_SHAPE = (64, 64, 3)
@@ -592,11 +590,7 @@ def main(argv: list[str] | None = None) -> int:
         compile_learner=args.compile,
         log=lambda message: print(message, flush=True),
     )
-    report = {**result, "machine": machine_info(), **git_info()}
-    write_json_atomic(args.out, report)
-    print()
-    print(format_roofline_table(report))
-    print(f"written: {args.out}")
+    write_report(args.out, result, format_roofline_table)
     return 0
 
 

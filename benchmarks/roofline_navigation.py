@@ -42,9 +42,7 @@ from benchmarks.common import (  # noqa: E402
 )
 from benchmarks.reporting import (  # noqa: E402
     format_navigation_summary,
-    git_info,
-    machine_info,
-    write_json_atomic,
+    write_report,
 )
 
 DEFAULT_OUT = REPO / "benchmarks" / "out" / "roofline_navigation.json"
@@ -702,11 +700,7 @@ def main(argv: list[str] | None = None) -> int:
         log=lambda message: print(message, flush=True),
         **overrides,
     )
-    report = {**report, "machine": machine_info(), **git_info()}
-    write_json_atomic(args.out, report)
-    print()
-    print(format_navigation_summary(report))
-    print(f"written: {args.out}")
+    write_report(args.out, report, format_navigation_summary)
     return 0
 
 
